@@ -1,0 +1,1 @@
+"""Validity and leakage audits over built shards (one module per family, one runner)."""
