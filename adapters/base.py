@@ -18,6 +18,8 @@ from datetime import datetime
 from pathlib import Path
 from typing import ClassVar
 
+import pyarrow as pa
+
 from evoworld_build.errors import SourceFormatError, describe
 
 
@@ -65,6 +67,10 @@ class SourceEvent:
 EVENT_FIELDS = tuple(f.name for f in dataclasses.fields(SourceEvent))
 
 
+#: A quarantine reason with this prefix is a repair: the row was fixed and kept.
+REPAIRED_PREFIX = "repaired:"
+
+
 @dataclass
 class Quarantine:
     """Malformed input, counted by reason; the first few locations kept for the report.
@@ -95,9 +101,21 @@ class Quarantine:
     def total(self) -> int:
         return sum(self.counts.values())
 
+    @property
+    def repaired(self) -> int:
+        """Rows kept after a documented repair (reasons prefixed ``repaired:``)."""
+        return sum(n for r, n in self.counts.items() if r.startswith(REPAIRED_PREFIX))
+
+    @property
+    def dropped(self) -> int:
+        """Rows (or annotations) that did not become events."""
+        return self.total - self.repaired
+
     def to_dict(self) -> dict:
         return {
             "total": self.total,
+            "dropped": self.dropped,
+            "repaired": self.repaired,
             "by_reason": {r: {"count": n, "first": self.first_locations.get(r, [])}
                           for r, n in sorted(self.counts.items())},
         }
@@ -133,7 +151,22 @@ class Adapter(ABC):
     def discover(self, root: Path) -> list[Path]:
         """Raw files this adapter reads under ``root`` (the source folder), sorted."""
 
+    def __init__(self) -> None:
+        #: Raw records read per file (relative path -> count): the accounting's N_raw.
+        self.raw_rows: dict[str, int] = {}
+
     @abstractmethod
     def iter_events(self, path: Path, root: Path, quarantine: Quarantine,
                     unmapped: Unmapped) -> Iterator[SourceEvent]:
         """Stream the events of one raw file; bad rows go to ``quarantine``."""
+
+    def file_table(self, path: Path, root: Path, quarantine: Quarantine,
+                   unmapped: Unmapped) -> pa.Table | None:
+        """Optional fast path: the same events as one ``source_event`` table.
+
+        Adapters whose files are large and columnar (ARAS) build the table column-wise
+        instead of one Python object per event; the default returns None, meaning
+        "use :meth:`iter_events`".
+        """
+        del path, root, quarantine, unmapped
+        return None

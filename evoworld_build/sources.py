@@ -35,10 +35,10 @@ class IngestResult:
 
     source: str
     root: Path
-    table: pa.Table  # source_event schema, rows in (file, prov_index) order
+    table: pa.Table  # source_event schema, files in discovery order (within a file, adapter order)
     quarantine: Quarantine
     unmapped: Unmapped
-    files: dict[str, dict] = field(default_factory=dict)  # rel path -> {bytes, sha256, events}
+    files: dict[str, dict] = field(default_factory=dict)  # rel -> {bytes, sha256, events, raw_rows}
 
     @property
     def n_events(self) -> int:
@@ -63,14 +63,23 @@ def ingest_source(name: str, root: Path, *, strict: bool = False,
     inventory: dict[str, dict] = {}
     for path in files if files is not None else adapter.discover(root):
         rel = path.relative_to(root).as_posix() if path.is_relative_to(root) else str(path)
-        count = 0
-        for event in adapter.iter_events(path, root, quarantine, unmapped):
-            buffer.append(event)
-            count += 1
-            if len(buffer) >= BATCH_ROWS:
+        fast = adapter.file_table(path, root, quarantine, unmapped)
+        if fast is not None:
+            if buffer:  # keep file order: flush what earlier files produced
                 batches.append(events_to_table(buffer))
                 buffer = []
-        inventory[rel] = {"bytes": path.stat().st_size, "sha256": file_sha256(path), "events": count}
+            batches.append(schemas.conform("source_event", fast, where=rel))
+            count = fast.num_rows
+        else:
+            count = 0
+            for event in adapter.iter_events(path, root, quarantine, unmapped):
+                buffer.append(event)
+                count += 1
+                if len(buffer) >= BATCH_ROWS:
+                    batches.append(events_to_table(buffer))
+                    buffer = []
+        inventory[rel] = {"bytes": path.stat().st_size, "sha256": file_sha256(path), "events": count,
+                          "raw_rows": adapter.raw_rows.get(rel)}
     if buffer:
         batches.append(events_to_table(buffer))
     table = pa.concat_tables(batches) if batches else schemas.empty_table("source_event")

@@ -1,0 +1,1 @@
+"""ARAS adapter (see README.md)."""

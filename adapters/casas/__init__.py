@@ -1,0 +1,1 @@
+"""CASAS adapter (see README.md)."""

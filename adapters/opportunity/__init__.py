@@ -1,0 +1,1 @@
+"""OPPORTUNITY adapter (see README.md)."""
