@@ -36,6 +36,15 @@ _PARQUET_OPTS = dict(compression="zstd", compression_level=3, use_dictionary=Tru
                      write_statistics=True, version="2.6", data_page_version="1.0")
 
 
+def _current_umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+UMASK = _current_umask()
+
+
 @contextlib.contextmanager
 def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     """Yield a temp path beside ``path``; on success fsync + rename it into place."""
@@ -44,6 +53,7 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     for stale in target.parent.glob(f".{target.name}.*.tmp"):  # left by a killed writer
         stale.unlink(missing_ok=True)
     fd, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    os.fchmod(fd, 0o666 & ~UMASK)  # mkstemp makes 0600; outputs are meant to be shared
     os.close(fd)
     tmp = Path(tmp_name)
     try:

@@ -29,7 +29,7 @@ import numpy as np
 
 from . import __version__, seeding
 from .errors import StageError
-from .parquet_io import atomic_write_json, canonical_json
+from .parquet_io import UMASK, atomic_write_json, canonical_json
 
 log = logging.getLogger(__name__)
 
@@ -182,6 +182,7 @@ def _run_one(stage: Stage, key: str, final: Path, outputs: Mapping[str, Path],
     for stale in final.parent.glob(f".{key}.*.tmp"):  # left by a killed run
         shutil.rmtree(stale, ignore_errors=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{key}.", suffix=".tmp", dir=final.parent))
+    tmp.chmod(0o777 & ~UMASK)  # mkdtemp makes 0700; cached outputs are meant to be shared
     try:
         ctx = StageContext(stage.name, {i: outputs[i] for i in stage.inputs},
                            {k: config[k] for k in stage.config_keys}, tmp, root_seed)
