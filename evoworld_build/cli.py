@@ -19,6 +19,9 @@ from .errors import EvoWorldError, UsageError
 #: Command groups contributed by other modules: (module, attribute). Literal, no discovery.
 SUBCOMMANDS: tuple[tuple[str, str], ...] = (
     ("evoworld_build.cli_schemas", "schemas_group"),
+    ("evoworld_build.cli_build", "build_scene"),
+    ("evoworld_build.cli_scene", "scene_group"),
+    ("evoworld_build.cli_sources", "sources_group"),
 
 )
 
@@ -50,9 +53,19 @@ def main(ctx: click.Context, verbose: bool) -> None:
                         format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
 
 
+#: Commands attached to a group defined elsewhere: (group module, group, module, command).
+GROUP_EXTENSIONS: tuple[tuple[str, str, str, str], ...] = (
+    ("evoworld_build.cli_scene", "scene_group", "evoworld_build.cli_replay", "prepare_command"),
+    ("evoworld_build.cli_scene", "scene_group", "evoworld_build.cli_replay", "render_command"),
+)
+
+
 def _register() -> None:
     for module, attr in SUBCOMMANDS:
         main.add_command(getattr(importlib.import_module(module), attr))
+    for group_module, group, module, attr in GROUP_EXTENSIONS:
+        target = getattr(importlib.import_module(group_module), group)
+        target.add_command(getattr(importlib.import_module(module), attr))
 
 
 _register()
