@@ -119,7 +119,7 @@ def test_dataset_globbing_configs_overrides_and_semantics(assets):
     mod = ds.stages["modified_test_stage"]
     assert mod.attributes["margin"] == 0.041 and mod.attributes["render_asset"] == "dataset_test_stage.glb"
     assert ds.stages["dataset_test_stage"].attributes["origin"] == [0, 0, 0]  # file beats defaults
-    assert ds.objects["new_test_object3"].base_dir == cfg.parent  # no original_file: dataset root
+    assert ds.objects["new_test_object3"].base_dir.resolve() == cfg.parent.resolve()  # no original_file
     assert ds.objects["dataset_test_object0"].attributes["mass"] == 9
     assert ds.objects["dataset_test_object2"].attributes["inertia"] == [3, 2, 1]  # default_attributes
     sc = hssd.load_scene(cfg, "dataset_test_scene")
