@@ -1,0 +1,224 @@
+"""The shared observation model on a real catalog house (evo-house-000)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pyarrow as pa
+import pytest
+
+from evoworld_build import observation as ob
+from evoworld_build import params
+from evoworld_build.errors import ConfigError, SchemaError
+from tests.patrol_fixtures import small_house_index, synthetic_world
+
+
+@pytest.fixture(scope="module")
+def index():
+    return small_house_index()
+
+
+@pytest.fixture(scope="module")
+def model(index):
+    return ob.ObservationModel(index)
+
+
+def _best_view(model: ob.ObservationModel, index) -> tuple[ob.ViewGeometry, int]:
+    """A rank-0 viewpoint geometry and the slot it sees best."""
+    rows = np.flatnonzero(index.viewpoints["rank"].to_numpy() == 0)
+    geoms = model.viewpoint_geometry(rows)
+    g = max(geoms, key=lambda x: x.slot_vis.max())
+    return g, int(np.argmax(g.slot_vis))
+
+
+def test_manifest_values_have_provenance_and_load():
+    doc = params.load("observation/detector")
+    for key, entry in doc.items():
+        if not key.startswith("_") and key != "provenance":
+            assert entry["provenance"] in {"authored", "derived", "paper"} and entry["note"]
+    p = ob.DetectorParams.from_manifest()
+    assert p.recall_for("keys") == p.recall_by_category["keys"]
+    assert p.recall_for("laptop") == p.recall_by_size["large"]
+    assert p.recall_for("no-such-category") == p.recall_default
+    with pytest.raises(ConfigError, match="unknown detector parameter"):
+        ob.DetectorParams.from_manifest({"recal": 1.0})
+
+
+def test_viewpoint_visibility_matches_scene_index_table(index, model):
+    """Visible fractions from the precomputed viewpoint path equal the SceneIndex table."""
+    vp = index.viewpoints
+    rows = np.flatnonzero(vp["rank"].to_numpy() < 2)[:20]
+    geoms = model.viewpoint_geometry(rows)
+    slot_pos = {s: i for i, s in enumerate(model.slot_ids)}
+    vis = index.visibility.set_index(["viewpoint_id", "slot_id"]).visible_fraction
+    checked = 0
+    for r, g in zip(rows, geoms, strict=True):
+        vid = vp.viewpoint_id.iloc[r]
+        rec = model.rec_of[vp.receptacle_id.iloc[r]]
+        assert g.coverage[rec] == pytest.approx(vp.receptacle_fraction.iloc[r])
+        for (v, s), f in vis.loc[[vid]].items():
+            assert g.slot_vis[slot_pos[s]] == pytest.approx(f), (v, s)
+            checked += 1
+    assert checked > 50
+
+
+def test_live_pose_geometry_equals_precomputed(index, model):
+    g, _ = _best_view(model, index)
+    live = model.pose_geometry(g.pose)
+    np.testing.assert_array_equal(live.bits, g.bits)
+    np.testing.assert_allclose(live.slot_vis, g.slot_vis)
+    np.testing.assert_allclose(live.coverage, g.coverage)
+
+
+def test_detection_probability_shape():
+    p = ob.DetectorParams.from_manifest()
+    vis = np.array([0.0, 0.05, 0.12, 0.3, 0.6])
+    prob = ob.detection_probability(vis, np.ones(5), np.ones(5), np.ones(5), p)
+    assert prob[0] == 0.0 and np.all(np.diff(prob) > 0) and prob[2] == pytest.approx(0.5)
+    far = ob.detection_probability(np.full(3, 0.5), np.array([1.0, 3.0, 5.0]), np.ones(3), np.ones(3), p)
+    assert far[0] > far[1] > far[2]
+    side = ob.detection_probability(np.full(2, 0.5), np.ones(2), np.array([1.0, 0.5]), np.ones(2), p)
+    assert side[0] > side[1]
+
+
+def test_detector_fires_at_the_designed_rate(index, model):
+    """Empirical detection frequency of an object at a fixed slot matches its probability."""
+    g, slot = _best_view(model, index)
+    objects, _, _ = synthetic_world(index, n_objects=1)
+    recall = objects.recall(model.detector)
+    state = np.array([slot])
+    p_true = ob.detection_probability(g.slot_vis[[slot]], g.slot_range[[slot]], g.slot_angle_cos[[slot]], recall,
+                                      model.detector)[0]
+    n = 2000
+    hits = 0
+    for k in range(n):
+        det = model.detect(g, state, recall, root_seed=3, stream_key="hh", view_key=f"v{k}")
+        hits += int(((det.obj == 0) & ~det.false_alarm).any())
+    sd = np.sqrt(n * p_true * (1 - p_true))
+    assert abs(hits - n * p_true) < 4 * sd + 1
+    assert hits < n  # a fully visible object is still missed sometimes
+
+
+def test_false_alarms_at_the_designed_rate(index, model):
+    """Reports of objects that are not there occur at rate x C per (object, looked-at state)."""
+    g, _ = _best_view(model, index)
+    objects, _, _ = synthetic_world(index, n_objects=40)
+    recall = objects.recall(model.detector)
+    state = np.full(len(objects), ob.UNPLACED)  # everything carried: every report is false
+    looked = g.coverage >= model.detector.min_report_coverage
+    expected_per_view = float((g.coverage[looked]).sum() * model.detector.false_alarm_rate * len(objects))
+    n = 3000
+    count = 0
+    for k in range(n):
+        det = model.detect(g, state, recall, root_seed=4, stream_key="hh", view_key=f"fa{k}")
+        assert det.false_alarm.all() and (det.true_vis == 0).all()
+        assert looked[det.rec].all()
+        count += len(det.obj)
+    mean = n * expected_per_view
+    assert count > 0
+    assert abs(count - mean) < 4 * np.sqrt(mean) + 1
+
+
+def test_noise_does_not_depend_on_call_order(index):
+    objects, initial, _ = synthetic_world(index, n_objects=25)
+    tl = ob.WorldTimeline.from_tables(index, objects, initial, None)
+    state = tl.state_at(0.0)
+    rows = np.flatnonzero(index.viewpoints["rank"].to_numpy() == 0)[:6]
+
+    def run(order):
+        m = ob.ObservationModel(index)  # fresh caches each time
+        recall = objects.recall(m.detector)
+        geoms = dict(zip(order, m.viewpoint_geometry(order), strict=True))
+        return {r: m.detect(geoms[r], state, recall, root_seed=9, stream_key="hh", view_key=f"view-{r}")
+                for r in order}
+
+    a, b = run(list(rows)), run(list(rows[::-1]))
+    for r in rows:
+        for field in ("obj", "rec", "confidence", "false_alarm", "true_vis", "object_vis"):
+            np.testing.assert_array_equal(getattr(a[r], field), getattr(b[r], field))
+    # and the noise is real: another view identity gives other draws
+    m = ob.ObservationModel(index)
+    g = m.viewpoint_geometry([rows[0]])[0]
+    recall = objects.recall(m.detector)
+    confs = {tuple(np.round(m.detect(g, state, recall, root_seed=9, stream_key="hh", view_key=f"k{k}").confidence, 9))
+             for k in range(20)}
+    assert len(confs) > 1
+
+
+def test_notseen_confidence_uses_public_features_only(index, model):
+    g, slot = _best_view(model, index)
+    objects, _, _ = synthetic_world(index, n_objects=2)
+    recall = objects.recall(model.detector)
+    rec = np.array([model.slot_rec[slot]] * 2)
+    conf = model.notseen_confidence(g, rec, recall)
+    # the same whatever the world holds: the function never sees a world state
+    assert conf.shape == (2,) and np.all((conf > 0) & (conf < 1))
+    expected = ob.expected_detection(g.coverage[rec], g.range_m[rec], g.angle_cos[rec], recall, model.detector)
+    np.testing.assert_allclose(conf, expected)
+
+
+def test_timeline_state_and_errors(index):
+    objects, initial, events = synthetic_world(index, n_objects=10, days=1, moves_per_day=20)
+    tl = ob.WorldTimeline.from_tables(index, objects, initial, events)
+    slot_of = {s: i for i, s in enumerate(index.slots.slot_id)}
+    obj_of = objects.index_of()
+    t_all = events["t"].to_pylist()
+    o_all = events["object_id"].to_pylist()
+    s_all = events["slot_id"].to_pylist()
+    for t in (0.0, t_all[5], t_all[5] - 1e-6, 86399.0, 10.0):  # includes a backwards query
+        expect = np.array([slot_of[initial[o]] for o in objects.object_ids])
+        for te, o, s in zip(t_all, o_all, s_all, strict=True):
+            if te <= t:
+                expect[obj_of[o]] = ob.UNPLACED if s is None else slot_of[s]
+        np.testing.assert_array_equal(tl.state_at(t), expect)
+    bad = dict(initial)
+    bad[objects.object_ids[0]] = "no-such-slot"
+    with pytest.raises(SchemaError, match="initial slot is not in the scene index"):
+        ob.WorldTimeline.from_tables(index, objects, bad, events)
+    col = events.schema.get_field_index("slot_id")
+    bad_events = events.set_column(col, "slot_id", pa.array(["nowhere", *s_all[1:]], pa.string()))
+    with pytest.raises(SchemaError, match="world event slot is not in the scene index"):
+        ob.WorldTimeline.from_tables(index, objects, initial, bad_events)
+
+
+def test_agent_reports_cover_every_looked_state(index, model):
+    """The evaluation environment's call: one report per looked-at state of the asked object."""
+    g, slot = _best_view(model, index)
+    objects, _, _ = synthetic_world(index, n_objects=3)
+    recall = objects.recall(model.detector)
+    state = np.array([slot, ob.UNPLACED, ob.UNPLACED])
+    looked = np.flatnonzero(g.coverage >= model.detector.min_report_coverage)
+    seen_any = 0
+    for k in range(50):
+        rep = model.reports(g, state, recall, np.array([0]), root_seed=1, stream_key="hh", view_key=f"a{k}")
+        assert sorted(rep["rec"].tolist()) == sorted(looked.tolist()) and (rep["obj"] == 0).all()
+        own = rep["rec"] == model.slot_rec[slot]
+        assert rep["true_vis"][own][0] == pytest.approx(g.slot_vis[slot]) and (rep["true_vis"][~own] == 0).all()
+        seen_any += int(rep["seen"][own][0])
+    assert seen_any > 0
+
+
+def test_detect_many_equals_one_view_at_a_time(index, model):
+    objects, initial, events = synthetic_world(index, n_objects=30, days=1, moves_per_day=40)
+    tl = ob.WorldTimeline.from_tables(index, objects, initial, events)
+    recall = objects.recall(model.detector)
+    rows = np.flatnonzero(index.viewpoints["rank"].to_numpy() == 0)[:12]
+    geoms = model.viewpoint_geometry(rows)
+    times = np.linspace(1000.0, 80000.0, len(rows))
+    states = np.stack([tl.state_at(t) for t in times])
+    keys = [f"k{i}" for i in range(len(rows))]
+    many = model.detect_many(geoms, states, recall, root_seed=2, stream_key="hh", view_keys=keys)
+    n_fa = 0
+    for g, st, k, d in zip(geoms, states, keys, many, strict=True):
+        one = model.detect(g, st, recall, root_seed=2, stream_key="hh", view_key=k)
+        for field in ("obj", "rec", "confidence", "false_alarm", "true_vis", "object_vis"):
+            np.testing.assert_array_equal(getattr(one, field), getattr(d, field))
+        n_fa += int(d.false_alarm.sum())
+    # the high-rate path is exercised too
+    hot = ob.ObservationModel(index, ob.DetectorParams.from_manifest({"false_alarm_rate": 0.05}))
+    hot_geoms = hot.viewpoint_geometry(rows)
+    many = hot.detect_many(hot_geoms, states, recall, root_seed=2, stream_key="hh", view_keys=keys)
+    assert sum(int(d.false_alarm.sum()) for d in many) > 0
+    for g, st, k, d in zip(hot_geoms, states, keys, many, strict=True):
+        one = hot.detect(g, st, recall, root_seed=2, stream_key="hh", view_key=k)
+        for field in ("obj", "rec", "confidence", "false_alarm", "true_vis"):
+            np.testing.assert_array_equal(getattr(one, field), getattr(d, field))
