@@ -22,6 +22,7 @@ SUBCOMMANDS: tuple[tuple[str, str], ...] = (
     ("evoworld_build.cli_build", "build_scene"),
     ("evoworld_build.cli_scene", "scene_group"),
     ("evoworld_build.cli_sources", "sources_group"),
+    ("evoworld_build.cli_patrol", "patrol_group"),
 
 )
 
