@@ -1,0 +1,159 @@
+"""Paired worlds: chronological generation, causes, slots, the random control, determinism."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from evoworld_build import household as H
+from evoworld_build import schemas
+from evoworld_build import world_report as R
+from evoworld_build import worlds as W
+from tests.test_household import small_space
+
+DAYS = 21
+
+
+@pytest.fixture(scope="module")
+def setup():
+    space = small_space()
+    pri = H.HouseholdPriors.fallback_only()
+    prof = H.draw_household(pri, space, root_seed=42, n_residents=2)
+    return space, pri, prof
+
+
+@pytest.fixture(scope="module")
+def paired(setup):
+    space, pri, prof = setup
+    return W.generate(prof, space, pri, root_seed=42, days=DAYS)
+
+
+def test_static_world_has_no_events_and_shares_the_setup(paired):
+    assert len(paired.worlds["static"].events) == 0
+    a = W.world_event_table(paired, "routine")
+    b = W.world_event_table(paired, "random")
+    # public setup: same objects, categories, initial states in all worlds (from the one profile)
+    assert set(a.column("object_id").to_pylist()) <= {o.object_id for o in paired.profile.objects}
+    assert set(b.column("object_id").to_pylist()) <= {o.object_id for o in paired.profile.objects}
+
+
+def test_every_event_names_cause_actor_and_a_free_slot(paired):
+    ev = paired.worlds["routine"].events
+    assert len(ev) > 100
+    assert set(np.unique(ev.cause)) <= set(range(len(W.CAUSES) - 1))  # never random_control
+    assert (ev.actor >= 0).all()
+    placed = ev.to_rec >= 0
+    assert (ev.slot[placed] >= 0).all() and (ev.slot[~placed] == -1).all()
+    assert (paired.space.slot_rec[ev.slot[placed]] == ev.to_rec[placed]).all()
+    for v in ("routine", "random"):
+        c = R.collisions(paired, v)
+        assert c == {"initial": 0, "during": 0, "terminal": 0, "wrong_slot": 0}, (v, c)
+    # causes cover the activity, lifecycle and tidying mechanisms
+    causes = {W.CAUSES[c] for c in np.unique(ev.cause)}
+    assert {"activity", "object_lifecycle", "tidying", "resident_transition"} <= causes
+    # legal destinations only (category allowlist)
+    for e in np.flatnonzero(placed):
+        assert int(ev.to_rec[e]) in paired.profile.objects[int(ev.obj[e])].legal
+
+
+def test_events_are_chronological_per_object(paired):
+    for v in ("routine", "random"):
+        ev = paired.worlds[v].events
+        assert (np.diff(ev.t) >= 0).all()
+        assert (ev.t < DAYS * W.DAY).all()
+
+
+def test_random_control_keeps_moves_and_destinations(paired):
+    f = R.fairness(paired)
+    assert f["objects_with_equal_moves"] == f["objects"]
+    assert f["objects_with_equal_state_changes"] == f["objects"]
+    subs = paired.worlds["random"].stats["destination_substitutions"]
+    assert f["destination_differences"] <= 2 * subs
+    ev = paired.worlds["random"].events
+    assert (ev.actor == -1).all() and set(ev.cause.tolist()) == {W.CAUSES.index("random_control")}
+
+
+def test_tables_match_their_schemas(paired):
+    for v in W.VARIANTS:
+        schemas.check_table("world_event", W.world_event_table(paired, v), where=v)
+    schemas.check_table("resident_event", W.resident_event_table(paired), where="residents")
+
+
+def test_same_seed_byte_identical_files(setup, tmp_path):
+    space, pri, prof = setup
+    outs = []
+    for k in range(2):
+        pw = W.generate(prof, space, pri, root_seed=42, days=7)
+        outs.append(W.write_worlds(pw, tmp_path / f"run{k}"))
+    for name in outs[0]:
+        assert outs[0][name].read_bytes() == outs[1][name].read_bytes(), name
+    other = W.generate(prof, space, pri, root_seed=43, days=7)
+    p = W.write_worlds(other, tmp_path / "other")
+    assert p["routine"].read_bytes() != outs[0]["routine"].read_bytes()
+
+
+def test_changing_a_prior_changes_the_worlds(setup):
+    space, pri, prof = setup
+    base = W.generate(prof, space, pri, root_seed=42, days=7)
+    for name, value in (("toilet.rate_per_day", 9.0), ("irregular.rate_per_day", 3.0), ("meal.dinner_hour", [21.0, 0.5]),
+                        ("personal.use_scale", 0.3)):
+        changed_pri = pri.with_value(name, value)
+        # use_scale enters the household profile (the owners' trigger table), so redraw it
+        p2 = H.draw_household(changed_pri, space, root_seed=42, n_residents=2) if name == "personal.use_scale" else prof
+        changed = W.generate(p2, space, changed_pri, root_seed=42, days=7)
+        same = (len(changed.activities) == len(base.activities)
+                and np.array_equal(changed.activities.start, base.activities.start)
+                and len(changed.worlds["routine"].events) == len(base.worlds["routine"].events)
+                and np.array_equal(changed.worlds["routine"].events.t, base.worlds["routine"].events.t))
+        assert not same, name
+    # and a profile prior changes the household itself
+    other = H.draw_household(pri.with_value("orderliness.beta", [1.0, 9.0]), space, root_seed=42, n_residents=2)
+    assert other.orderliness != prof.orderliness
+
+
+def test_behaviour_shift_keeps_training_days(setup, paired):
+    space, pri, prof = setup
+    for kind in ("phase", "return_delay", "destination"):
+        shifted = W.generate(prof, space, pri, root_seed=42, days=DAYS,
+                             shift=W.ShiftSpec(kind, from_day=15, phase_h=2.0, return_factor=4.0))
+        a, b = paired.worlds["routine"].events, shifted.worlds["routine"].events
+        ma, mb = a.t < 14 * W.DAY, b.t < 14 * W.DAY
+        assert np.array_equal(a.t[ma], b.t[mb]) and np.array_equal(a.to_rec[ma], b.to_rec[mb]), kind
+        assert not (np.array_equal(a.t, b.t) and np.array_equal(a.to_rec, b.to_rec)), kind
+
+
+def test_region_transitions_follow_the_min_stay_rule():
+    st = W.Stays(resident=np.zeros(5, dtype=np.int64), start=np.array([0.0, 100, 130, 400, 1000]),
+                 end=np.array([100.0, 130, 400, 1000, 2000]), region=np.array([0, 1, 0, 2, W.OUTSIDE]),
+                 activity=np.array(["a"] * 5, dtype=object), kind=np.array(["activity"] * 5, dtype=object))
+    # the 30 s stay in region 1 is not a stay: 0 -> 0 merges, then 0 -> 2 -> outside
+    assert W.region_transitions(st, 60.0).tolist() == [2]
+    assert W.region_transitions(st, 0.0).tolist() == [4]
+
+
+# --- the real default house, priors fitted from the real sources -------------------------
+
+
+@pytest.fixture(scope="module")
+def real_paired():
+    inp = H.load_inputs(None, None)
+    prof = H.draw_household(inp.priors, inp.space, root_seed=20260101, scene_id=inp.scene_id)
+    return W.generate(prof, inp.space, inp.priors, root_seed=20260101, days=90)
+
+
+@pytest.mark.slow
+def test_real_default_house_meets_the_paper_statistics(real_paired):
+    rep = R.realized_stats(real_paired, "routine")
+    checks = R.target_check(rep)
+    assert all(c["ok"] for c in checks.values()), checks
+    assert rep["collisions_during"] == 0 and rep["terminal_collisions"] == 0
+    assert real_paired.priors.origin_counts().get("priors_document", 0) >= 20
+
+
+@pytest.mark.slow
+def test_real_default_house_fairness(real_paired):
+    f = R.fairness(real_paired)
+    assert f["objects_with_equal_moves"] == f["objects"]
+    assert f["dwell"]["ok"] and f["visible"]["ok"], (f["dwell"], f["visible"])
+    total = R.realized_stats(real_paired, "routine")["relocations"]
+    assert f["destination_differences"] <= 0.01 * total
