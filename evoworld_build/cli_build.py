@@ -2,15 +2,18 @@
 
 from __future__ import annotations
 
-
+import shutil
+import tempfile
 import time
 from pathlib import Path
 
 import click
 
-from . import catalog, config, params, pipeline
-from .errors import ConfigError, UsageError
-from .parquet_io import atomic_write_json
+from audits import seed_leak
+
+from . import __version__, catalog, config, params, pipeline, seeding
+from .errors import ConfigError, LeakageError, UsageError
+from .parquet_io import atomic_write_json, read_json
 from .stages import StageRecord, config_hash, run_pipeline, write_run_log
 
 #: Seeds below this are refused for builds: a short seed is found by trying them all.
@@ -49,8 +52,10 @@ def _known_scene(scene_id: str, scene_root: Path | None) -> None:
               default=None, help="File holding the secret root seed (releases).")
 @click.option("--cache", type=click.Path(path_type=Path), default=None,
               help="Stage cache folder (default $EVOWORLD_CACHE or .cache/evoworld).")
+@click.option("--queries-per-day", type=click.IntRange(1, 1000), default=None,
+              help="Query groups per scene-day (default from manifests/tasks/tasks.json).")
 def build_scene(scene_id: str | None, out: Path | None, scene_root: Path | None,
-                seed_file: Path | None, cache: Path | None) -> None:
+                seed_file: Path | None, cache: Path | None, queries_per_day: int | None) -> None:
     """Build SCENE_ID end to end: every stage, cached, with a build report."""
     if scene_id is None:
         ids = " ".join(e.scene_id for e in catalog.load_catalog())
@@ -59,7 +64,8 @@ def build_scene(scene_id: str | None, out: Path | None, scene_root: Path | None,
     _known_scene(scene_id, scene_root)
     out = out or config.output_dir()
     root_seed = read_seed(seed_file)
-    cfg = pipeline.build_config(scene_id, external=scene_root is not None)
+    overrides = {"queries_per_scene_day": queries_per_day} if queries_per_day else None
+    cfg = pipeline.build_config(scene_id, external=scene_root is not None, task_overrides=overrides)
     stages = pipeline.build_scene_stages(external=scene_root is not None)
     from tqdm import tqdm
 
@@ -81,18 +87,56 @@ def build_scene(scene_id: str | None, out: Path | None, scene_root: Path | None,
               "stages": {r.stage: {"cache": r.cache, "seconds": r.seconds, **r.counts}
                          for r in result.records},
               "outputs": {name: str(path) for name, path in result.outputs.items()}}
-    atomic_write_json(scene_out / "build_report.json", report)
+    episodes = read_json(result.outputs["episodes"] / "episodes_report.json")
+    report["episodes"] = episodes
     _publish_outputs(result.outputs, scene_out)
-    click.echo(f"build report for {scene_id} ({report['seconds']} s):")
-    for r in result.records:
+    leaks = seed_leak.find_seed_anywhere(sorted((scene_out / "public").rglob("*.*")), root_seed)
+    if leaks:
+        msg = (f"the root seed can be read from public files: {leaks[:5]}. Nothing was released; "
+               "report this as a bug (a private value reached the public tree)")
+        raise LeakageError(msg)
+    atomic_write_json(scene_out / "build_report.json", report)
+    atomic_write_json(scene_out / "build_manifest.json", build_manifest(scene_id, cfg, root_seed, result),
+                      schema="build_manifest")
+    _echo_report(report, result.records, scene_out)
+
+
+def build_manifest(scene_id: str, cfg: dict, root_seed: int, result) -> dict:
+    """The private record of a build: the seed (secret), its salt, config and run log."""
+    return {"schema": "build_manifest", "code_version": __version__, "root_seed": root_seed,
+            "seed_salt": seeding.commitment_salt(root_seed),
+            "seed_commitment": seeding.public_seed_commitment(root_seed),
+            "config": cfg, "config_hash": config_hash(cfg), "scenes": [scene_id],
+            "stages": result.log_dict()["stages"]}
+
+
+def _echo_report(report: dict, records: list[StageRecord], scene_out: Path) -> None:
+    click.echo(f"build report for {report['scene_id']} ({report['seconds']} s):")
+    for r in records:
         counts = ", ".join(f"{k}={v}" for k, v in r.counts.items())
         click.echo(f"  {r.stage:12s} {r.cache:4s} {r.seconds:8.2f} s  {counts}")
-    click.echo(f"outputs in {scene_out}")
+    eps = report["episodes"]
+    by_split: dict[str, dict[str, int]] = {}
+    for key, n in eps["episodes"].items():
+        family, split = key.split("/")
+        by_split.setdefault(family, {})[split] = n
+    click.echo("  episodes by protocol and split (train / val / test):")
+    for family in sorted(by_split):
+        row = by_split[family]
+        click.echo(f"    {family:4s} {row.get('train', 0):7d} {row.get('val', 0):7d} {row.get('test', 0):7d}")
+    click.echo(f"  query groups: {eps['queries_sampled']} sampled, {eps['groups_kept']} kept; rejected by reason:")
+    for reason, n in eps["rejections"].items():
+        click.echo(f"    {reason}: {n}")
+    click.echo(f"outputs in {scene_out} (public/, private/, build_report.json, run_log.json; "
+               "build_manifest.json holds the secret seed: keep it private)")
 
 
 
 def _publish_outputs(outputs: dict[str, Path], scene_out: Path) -> None:
-    """Link each stage's cached output folder under the scene's output folder."""
+    """Copy the shard trees out of the cache; link each stage's cached folder for inspection."""
+    for tree in ("public", "private"):
+        _replace_tree(outputs["episodes"] / tree, scene_out / tree)
+    shutil.copyfile(outputs["scene_index"] / f"{scene_out.name}_map.png", scene_out / "map.png")
     stages_dir = scene_out / "stages"
     stages_dir.mkdir(parents=True, exist_ok=True)
     for name, path in outputs.items():
@@ -100,3 +144,19 @@ def _publish_outputs(outputs: dict[str, Path], scene_out: Path) -> None:
         if link.is_symlink() or link.exists():
             link.unlink()
         link.symlink_to(Path(path).resolve(), target_is_directory=True)
+
+
+def _replace_tree(src: Path, dst: Path) -> None:
+    """Copy folder ``src`` to ``dst`` so that ``dst`` is never half-written (copy, then rename)."""
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{dst.name}.", suffix=".tmp", dir=dst.parent))
+    try:
+        shutil.copytree(src, tmp / "tree")
+        old = dst.with_name(f".{dst.name}.old")
+        if dst.exists():
+            shutil.rmtree(old, ignore_errors=True)
+            dst.rename(old)
+        (tmp / "tree").rename(dst)
+        shutil.rmtree(old, ignore_errors=True)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)

@@ -123,3 +123,39 @@ def target_history(observations: pa.Table, object_id: str, query_time: float,
         pa.compute.less_equal(observations["t"], query_time)))
     obs = obs.sort_by([("t", "ascending"), ("evidence_id", "ascending")])
     return obs.slice(max(0, obs.num_rows - k))
+
+
+class HistoryIndex:
+    """Per-object evidence sorted by time, for many causal lookups on one observation log.
+
+    ``history(o, t, k)`` returns the same rows as :func:`target_history` (tested), in
+    O(log n) per call instead of a scan of the whole log.
+    """
+
+    def __init__(self, observations: pa.Table) -> None:
+        obs = observations.sort_by([("object_id", "ascending"), ("t", "ascending"),
+                                    ("evidence_id", "ascending")])
+        self.table = obs
+        self.t = obs["t"].to_numpy(zero_copy_only=False).astype(np.float64)
+        self.seen = np.asarray(obs["outcome"].to_pylist(), dtype=object) == "seen"
+        self.state = np.asarray(obs["state_id"].to_pylist(), dtype=object)
+        self.evidence = np.asarray(obs["evidence_id"].to_pylist(), dtype=object)
+        objs = np.asarray(obs["object_id"].to_pylist(), dtype=object)
+        bounds = np.flatnonzero(np.r_[True, objs[1:] != objs[:-1], True]) if len(objs) else np.array([0])
+        self.ranges = {objs[a]: (int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:], strict=True)}
+
+    def rows(self, object_id: str, t: float, since: float = -np.inf) -> np.ndarray:
+        """Row numbers of the object's evidence with ``since <= t_obs <= t``, oldest first."""
+        a, b = self.ranges.get(object_id, (0, 0))
+        lo = a + int(np.searchsorted(self.t[a:b], since, side="left"))
+        hi = a + int(np.searchsorted(self.t[a:b], t, side="right"))
+        return np.arange(lo, max(lo, hi))
+
+    def history(self, object_id: str, t: float, k: int) -> np.ndarray:
+        """Row numbers of the last ``k`` evidence rows at or before ``t``."""
+        r = self.rows(object_id, t)
+        return r[max(0, len(r) - k):]
+
+    def seen_rows(self, object_id: str, t: float, since: float = -np.inf) -> np.ndarray:
+        r = self.rows(object_id, t, since)
+        return r[self.seen[r]]

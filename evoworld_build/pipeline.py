@@ -10,10 +10,30 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from . import catalog, params, replay, scene_map, tolerances
-from .stages import Stage, StageContext
+from . import (
+    accounting,
+    catalog,
+    config,
+    household,
+    params,
+    parquet_io,
+    patrol,
+    priors,
+    queries,
+    replay,
+    scene_map,
+    schemas,
+    seeding,
+    shards,
+    tasks,
+    tolerances,
+    worlds,
+)
+from .observation import ObservationModel, WorldTimeline
+from .stages import Stage, StageContext, config_hash
 
 SCENE_ROOT_INPUT = "scene_root"  # external input: a user's hssd-hab folder (optional)
+SOURCES_INPUT = "sources"  # external input: the raw source datasets (shared/sources)
 
 
 def _load_scene(ctx: StageContext):
@@ -45,14 +65,132 @@ def scene_index_stage(ctx: StageContext) -> dict[str, int]:
             "slots": len(index.slots), "viewpoints": len(index.viewpoints)}
 
 
-def build_config(scene_id: str, *, external: bool) -> dict[str, Any]:
+def priors_stage(ctx: StageContext) -> dict[str, int]:
+    """Ingest every present source, write the accounting manifests and fit the household priors."""
+    _, fit, manifests = accounting.accounting(sources_root=ctx.inputs[SOURCES_INPUT])
+    accounting.write_manifests(manifests, ctx.out / "sources")
+    priors.write_priors(fit, ctx.out / "priors.json")
+    fitted = sum(1 for p in fit.doc["parameters"].values() if p["status"] == "fitted")
+    return {"sources_present": sum(1 for m in manifests.values() if m.get("status") == "present"),
+            "parameters": len(fit.doc["parameters"]), "fitted": fitted}
+
+
+def _index(ctx: StageContext) -> replay.SceneIndex:
+    return replay.SceneIndex.load(ctx.inputs["scene_index"] / "index")
+
+
+def worlds_stage(ctx: StageContext) -> dict[str, int]:
+    """The household of the scene and its paired static / routine / random worlds."""
+    scene, index = _load_scene(ctx), _index(ctx)
+    hp = household.HouseholdPriors.from_document(priors.load_priors(ctx.inputs["priors"] / "priors.json"))
+    space = household.PlacementSpace.from_scene_index(index, scene)
+    profile = household.draw_household(hp, space, root_seed=ctx.root_seed, scene_id=scene.scene_id)
+    pw = worlds.generate(profile, space, hp, root_seed=ctx.root_seed, days=ctx.config["benchmark"]["days"])
+    worlds.write_worlds(pw, ctx.out)
+    ids = {v: worlds.world_id(pw, v) for v in worlds.VARIANTS}
+    parquet_io.atomic_write_json(ctx.out / "world_ids.json", ids)
+    counts = {f"events_{v}": len(pw.worlds[v].events) for v in worlds.VARIANTS}
+    return {"residents": len(profile.residents), "objects": len(profile.objects), **counts}
+
+
+def _world_inputs(ctx: StageContext) -> tuple[dict, dict, dict]:
+    folder = ctx.inputs["worlds"]
+    profile = parquet_io.read_json(folder / "household_profile.json", schema="household_profile")
+    events = {v: parquet_io.read_table(folder / "worlds" / f"{v}.parquet", schema="world_event")
+              for v in worlds.VARIANTS}
+    ids = parquet_io.read_json(folder / "world_ids.json")
+    return profile, events, ids
+
+
+def patrol_stage(ctx: StageContext) -> dict[str, int]:
+    """Patrol every world as it evolves: public and private observation logs."""
+    index = _index(ctx)
+    profile, events, ids = _world_inputs(ctx)
+    pp = patrol.PatrolParams.from_manifest()
+    counts = {}
+    model, pmap = ObservationModel(index), None  # shared by the paired worlds
+    for v in worlds.VARIANTS:
+        timeline = WorldTimeline.from_profile(index, profile, events[v], where=f"world {v}")
+        res = patrol.patrol_world(index, timeline, root_seed=ctx.root_seed, world_id=ids[v],
+                                  household_id=str(profile["household_id"]),
+                                  days=ctx.config["benchmark"]["days"], params=pp, model=model, pmap=pmap)
+        pmap = res.pmap
+        parquet_io.write_table(res.public, ctx.out / "public" / f"{v}.parquet", schema="observation",
+                               tree="public")
+        parquet_io.write_table(res.private, ctx.out / "private" / f"{v}.parquet", schema="observation",
+                               tree="private")
+        counts[f"rows_{v}"] = res.public.num_rows
+    return counts
+
+
+def episodes_stage(ctx: StageContext) -> dict[str, int]:
+    """Queries, validity, tasks and splits; written as public and private shards."""
+    index = _index(ctx)
+    profile, events, _ = _world_inputs(ctx)
+    obs = {v: parquet_io.read_table(ctx.inputs["patrol"] / "public" / f"{v}.parquet", schema="observation")
+           for v in worlds.VARIANTS}
+    sid = ctx.config["scene_id"]
+    heldout = ctx.config["scene_split"] == "heldout"
+    bench = ctx.config["benchmark"]
+    hw = queries.HouseholdWorlds(sid, heldout, profile, events, obs, ctx.root_seed,
+                                 days=bench["days"]).attach(index)
+    tp = queries.TaskParams.from_manifest(ctx.config["tasks"])
+    sampled = queries.sample_queries(hw, tp, ctx.rng(sid, "queries"))
+    kept, rejected = queries.admit(hw, index, sampled, tp, lambda i: ctx.rng(sid, "start", i))
+    eps = tasks.build_episodes(hw, index, kept, tp, k=bench["history_capacity_k"],
+                               success_radius_m=bench["success_radius_m"],
+                               schema_version=schemas.schema_version("episode_public"))
+    chash = config_hash(ctx.config)
+    _write_shards(ctx.out, eps, root_seed=ctx.root_seed, config_hash=chash)
+    parquet_io.atomic_write_json(ctx.out / "episodes_report.json", {
+        "queries_sampled": len(sampled), "groups_kept": len(kept),
+        "rejections": dict(sorted(rejected.items())),
+        "episodes": {f"{fam}/{split}": n for (fam, split), n in sorted(eps.counts.items())}})
+    return {"queries": len(sampled), "groups": len(kept), "rejected": sum(rejected.values()),
+            "episodes": eps.public.num_rows}
+
+
+def _write_shards(out: Path, eps: tasks.EpisodeSet, *, root_seed: int, config_hash: str) -> None:
+    import pyarrow.compute as pc
+
+    for split in sorted(set(eps.public["split"].to_pylist())):
+        in_split = pc.equal(eps.public["split"], split)
+        pub = eps.public.filter(in_split)
+        ids = pub["episode_id"]
+        priv = eps.private.filter(pc.is_in(eps.private["episode_id"], value_set=ids))
+        for family in sorted(set(pub["task_type"].to_pylist())):
+            fam = pc.equal(pub["task_type"], family)
+            fpub = pub.filter(fam)
+            fpriv = priv.filter(pc.is_in(priv["episode_id"], value_set=fpub["episode_id"]))
+            shards.write_family(out, split, family, fpub, fpriv, root_seed=root_seed, config_hash=config_hash)
+        hist_ids = pc.unique(pc.list_flatten(pub["history_evidence_ids"]))
+        rows = eps.history_rows.filter(pc.is_in(eps.history_rows["evidence_id"], value_set=hist_ids))
+        rows = rows.sort_by([("evidence_id", "ascending")])
+        order = seeding.secret_permutation(root_seed, rows.num_rows, "history", split)
+        parquet_io.write_table(rows.take(order), shards.shard_path(out, "public", split, "history", 0),
+                               schema="observation", tree="public", config_hash=config_hash,
+                               extra={"seed_commitment": seeding.public_seed_commitment(root_seed)})
+
+
+def build_config(scene_id: str, *, external: bool,
+                 task_overrides: dict[str, Any] | None = None) -> dict[str, Any]:
     """The run configuration: every authored parameter the stages depend on."""
     return {
         "scene_id": scene_id,
         "scene_source": "external" if external else "catalog",
         "replay": params.values(tolerances.MANIFEST),
-        "benchmark": params.values("build/default"),
+        "scene_split": _scene_split(scene_id, external),
+        "benchmark": {k: v for k, v in params.values("build/default").items() if k != "dev_root_seed"},
+        "household": {n: params.values(f"household/{n}") for n in
+                      ("behaviour", "calibration", "definitions", "object_categories", "priors_fallback")},
+        "observation": {n: params.values(f"observation/{n}") for n in ("detector", "patrol")},
+        "tasks": {**params.values("tasks/tasks"), **(task_overrides or {})},
     }
+
+
+def _scene_split(scene_id: str, external: bool) -> str:
+    """``release`` or ``heldout`` for a catalog house; a user's own scene counts as release."""
+    return "release" if external else catalog.entry(scene_id).split
 
 
 def build_scene_stages(*, external: bool) -> list[Stage]:
@@ -61,8 +199,19 @@ def build_scene_stages(*, external: bool) -> list[Stage]:
         Stage("scene", scene_stage, config_keys=("scene_id", "scene_source"), uses_seed=False),
         Stage("scene_index", scene_index_stage, inputs=scene_inputs,
               config_keys=("scene_id", "replay"), uses_seed=False),
+        Stage("priors", priors_stage, inputs=(SOURCES_INPUT,), uses_seed=False),
+        Stage("worlds", worlds_stage, inputs=(*scene_inputs, "scene_index", "priors"),
+              config_keys=("scene_id", "benchmark", "household")),
+        Stage("patrol", patrol_stage, inputs=("scene_index", "worlds"),
+              config_keys=("benchmark", "observation")),
+        Stage("episodes", episodes_stage, inputs=("scene_index", "worlds", "patrol"),
+              config_keys=("scene_id", "scene_split", "benchmark", "tasks")),
     ]
 
 
 def external_inputs(scene_root: Path | None) -> dict[str, Path]:
-    return {SCENE_ROOT_INPUT: Path(scene_root)} if scene_root is not None else {}
+    """External inputs of a build: the raw sources, and the user's scene root if any."""
+    inputs = {SOURCES_INPUT: config.sources_root()}
+    if scene_root is not None:
+        inputs[SCENE_ROOT_INPUT] = Path(scene_root)
+    return inputs

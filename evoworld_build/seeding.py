@@ -117,6 +117,20 @@ def secret_permutation(root_seed: int, n: int, *keys: Key) -> np.ndarray:
     return rng(root_seed, "row-permutation", *keys).permutation(n)
 
 
+def commitment_salt(root_seed: int) -> str:
+    """The salt of a build's seed commitment: derived one-way from the seed, kept private.
+
+    Deriving it (rather than drawing it) keeps builds byte-identical; publishing only the
+    commitment reveals nothing, and revealing (seed, salt) later proves which seed was used.
+    """
+    return id_secret(root_seed, "seed-commitment-salt").hex()[:32]
+
+
+def public_seed_commitment(root_seed: int) -> str:
+    """The commitment stamped into public files: :func:`seed_commitment` with the derived salt."""
+    return seed_commitment(root_seed, commitment_salt(root_seed))
+
+
 def seed_commitment(root_seed: int, salt: str) -> str:
     """Salted sha256 commitment to the root seed, safe to publish.
 

@@ -2,44 +2,115 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
+from pathlib import Path
 
+import pyarrow as pa
+import pyarrow.compute as pc
+import pyarrow.parquet as pq
 import pytest
 from click.testing import CliRunner
 
-from evoworld_build import catalog, cli
+from audits import seed_leak
+from evoworld_build import catalog, cli, params, schemas
+
+STAGES = ["scene", "scene_index", "priors", "worlds", "patrol", "episodes"]
+QUICK = ["--queries-per-day", "2"]
+
+
+def _build(base: Path, *extra: str):
+    scene = catalog.default_scene_id()
+    args = ["build-scene", scene, "--out", str(base / "out"), "--cache", str(base / "cache"), *QUICK, *extra]
+    result = CliRunner().invoke(cli.main, args)
+    assert result.exit_code == 0, result.output
+    return base / "out" / scene, result
 
 
 @pytest.fixture(scope="module")
 def built(tmp_path_factory):
     base = tmp_path_factory.mktemp("build")
-    scene = catalog.default_scene_id()
-    args = ["build-scene", scene, "--out", str(base / "out"), "--cache", str(base / "cache")]
-    first = CliRunner().invoke(cli.main, args)
-    assert first.exit_code == 0, first.output
-    second = CliRunner().invoke(cli.main, args)
-    assert second.exit_code == 0, second.output
-    return base, scene, first, second
+    scene_out, first = _build(base)
+    _, second = _build(base)
+    return scene_out, first, second
 
 
-def test_report_lists_every_stage(built):
-    base, scene, first, _ = built
-    report = json.loads((base / "out" / scene / "build_report.json").read_text())
-    assert set(report["stages"]) >= {"scene", "scene_index"}
-    assert report["stages"]["scene_index"]["slots"] > 0
-    assert "build report for" in first.output
+def _tables(root: Path, tree: str, family: str | None = None):
+    pattern = f"*/{family}/*.parquet" if family else "*/*/*.parquet"
+    return {p: pq.read_table(p) for p in sorted((root / tree).glob(pattern))}
+
+
+def test_report_lists_every_stage_and_protocol(built):
+    scene_out, first, _ = built
+    report = json.loads((scene_out / "build_report.json").read_text())
+    assert set(report["stages"]) == set(STAGES)
+    families = {k.split("/")[0] for k in report["episodes"]["episodes"]}
+    assert {"P", "N1", "N2", "N3", "N4", "EQA"} <= families
+    assert "rejected by reason" in first.output and "episodes by protocol and split" in first.output
 
 
 def test_rerun_is_all_cache_hits(built):
-    base, scene, _, _ = built
-    log = json.loads((base / "out" / scene / "run_log.json").read_text())
-    assert {s["cache"] for s in log["stages"]} == {"hit"}
+    scene_out, _, second = built
+    log = json.loads((scene_out / "run_log.json").read_text())
+    assert [s["cache"] for s in log["stages"]] == ["hit"] * len(STAGES)
+    assert "hit" in second.output
+
+
+def test_public_tree_holds_only_public_columns(built):
+    scene_out, _, _ = built
+    public = _tables(scene_out, "public")
+    assert public
+    for path, table in public.items():
+        schema = json.loads(table.schema.metadata[b"evoworld"])["schema"]
+        allowed = set(schemas.columns_with(schema, "public"))
+        assert set(table.column_names) <= allowed, path
+
+
+def test_no_public_file_reveals_the_root_seed(built):
+    scene_out, _, _ = built
+    seed = params.value("build/default", "dev_root_seed")
+    files = [p for p in (scene_out / "public").rglob("*") if p.is_file()]
+    assert files and seed_leak.find_seed_anywhere(files, seed) == []
+    # The check itself finds a seed when one is there.
+    probe = scene_out.parent / "probe.txt"
+    probe.write_text(f"seed={seed}")
+    assert seed_leak.find_seed_anywhere([probe], seed) == [(str(probe), "decimal")]
+
+
+def test_histories_end_at_the_query(built):
+    scene_out, _, _ = built
+    for split in ("train", "val", "test"):
+        hist = pq.read_table(scene_out / "public" / split / "history" / "part-00000.parquet")
+        t_of = dict(zip(hist["evidence_id"].to_pylist(), hist["t"].to_pylist(), strict=True))
+        for table in _tables(scene_out / "public", split, "P").values():
+            for row in table.select(["query_time", "history_evidence_ids"]).to_pylist():
+                assert all(t_of[e] <= row["query_time"] for e in row["history_evidence_ids"])
+
+
+def test_paired_worlds_share_every_public_query_field(built):
+    scene_out, _, _ = built
+    table = pa.concat_tables(list(_tables(scene_out, "public", "N1").values()))
+    table = table.drop_columns(["episode_id", "history_evidence_ids", "split"])
+    groups = {}
+    for row in table.to_pylist():
+        groups.setdefault(row["pair_group_id"], []).append(json.dumps(row, sort_keys=True))
+    assert groups and all(len(v) == 3 and len(set(v)) == 1 for v in groups.values())
+
+
+def test_private_answers_cover_every_public_episode(built):
+    scene_out, _, _ = built
+    pub = {e for t in _tables(scene_out, "public").values() if "episode_id" in t.column_names
+           and "task_type" in t.column_names for e in t["episode_id"].to_pylist()}
+    priv_tables = _tables(scene_out, "private")
+    priv = {e for t in priv_tables.values() for e in t["episode_id"].to_pylist()}
+    assert pub == priv
+    variants = {v for t in priv_tables.values() for v in pc.unique(t["world_variant"]).to_pylist()}
+    assert variants == {"static", "routine", "random"}
 
 
 def test_map_png_is_written(built):
-    base, scene, _, _ = built
-    png = base / "out" / scene / "stages" / "scene_index" / f"{scene}_map.png"
-    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    scene_out, _, _ = built
+    assert (scene_out / "map.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def test_unknown_scene_is_a_usage_error():
@@ -51,3 +122,15 @@ def test_unknown_scene_is_a_usage_error():
 def test_missing_scene_lists_the_scenes():
     result = CliRunner().invoke(cli.main, ["build-scene"])
     assert result.exit_code == 2 and catalog.default_scene_id() in result.output
+
+
+@pytest.mark.slow
+def test_two_builds_with_the_same_seed_are_byte_identical(tmp_path):
+    a, _ = _build(tmp_path / "a")
+    b, _ = _build(tmp_path / "b")
+
+    def digests(root: Path) -> dict[str, str]:
+        return {p.relative_to(root).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
+                for tree in ("public", "private") for p in sorted((root / tree).rglob("*")) if p.is_file()}
+
+    assert digests(a) == digests(b)

@@ -1,0 +1,271 @@
+"""Queries shared by the paired worlds: target, time, candidates, start pose, validity.
+
+A query group is sampled once per household and holds its public fields fixed across the
+static, routine and random worlds (target, query time, candidate states, start pose,
+budgets). Validity rules (i)-(v) of the paper's appendix are checked in every world, and
+the group is kept or rejected as a whole; a rejection is counted by its reason and the
+build goes on.
+
+Inputs are stage outputs: the scene index, the household profile, the three worlds' event
+tables (private) and their public observation logs.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+
+from . import params as manifest_params
+from .memory import HistoryIndex
+from .observation import UNPLACED, ObjectSet, WorldTimeline, receptacle_state_id
+from .replay import SceneIndex
+
+DAY = 86400.0
+VARIANTS = ("static", "routine", "random")
+UNKNOWN = "unknown"
+
+
+@dataclass(frozen=True)
+class TaskParams:
+    """Typed view of ``manifests/tasks/tasks.json`` (see each value's note there)."""
+
+    queries_per_scene_day: int
+    mechanism_share: float
+    natural_hours: tuple[float, float]
+    mechanism_window_s: tuple[float, float]
+    protocol_mix: Mapping[str, float]
+    vln_share: float
+    max_candidates: int
+    start_min_geodesic_m: float
+    start_max_visible_fraction: float
+    start_tries: int
+    path_budget_factor: float
+    path_budget_slack_m: float
+    max_inspections: int
+    agent_speed_m_s: float
+    inspection_time_s: float
+    n4_window_s: float
+
+    @classmethod
+    def from_manifest(cls, overrides: Mapping[str, Any] | None = None) -> TaskParams:
+        vals = {**manifest_params.values("tasks/tasks"), **(overrides or {})}
+        vals["natural_hours"] = tuple(vals["natural_hours"])
+        vals["mechanism_window_s"] = tuple(vals["mechanism_window_s"])
+        return cls(**vals)
+
+
+@dataclass
+class HouseholdWorlds:
+    """What the episode stages read about one household (all of it from stage outputs)."""
+
+    scene_id: str
+    heldout: bool
+    profile: dict[str, Any]
+    worlds: dict[str, pa.Table]  # world_event per variant (private)
+    observations: dict[str, pa.Table]  # public observation log per variant
+    root_seed: int
+    days: int = 90
+    objects: ObjectSet = field(init=False)
+    timelines: dict[str, WorldTimeline] = field(init=False)
+    histories: dict[str, HistoryIndex] = field(init=False)
+    goals: GoalViewpoints = field(init=False)
+    slots: dict[str, np.ndarray] = field(init=False)
+
+    def attach(self, index: SceneIndex) -> HouseholdWorlds:
+        """Index the worlds, histories and goal viewpoints once for many queries."""
+        rows = self.profile["objects"]
+        self.objects = ObjectSet.from_rows(rows)
+        initial = {o["object_id"]: o["initial_slot"] for o in rows}
+        self.timelines = {v: WorldTimeline.from_tables(index, self.objects, initial, self.worlds[v],
+                                                       where=f"world {v}") for v in VARIANTS}
+        self.histories = {v: HistoryIndex(self.observations[v]) for v in VARIANTS}
+        self.goals = GoalViewpoints(index)
+        self.slots = _slot_table(index)
+        return self
+
+    @property
+    def household_id(self) -> str:
+        return self.profile["household_id"]
+
+    def object_row(self, object_id: str) -> dict[str, Any]:
+        return next(o for o in self.profile["objects"] if o["object_id"] == object_id)
+
+
+@dataclass
+class Query:
+    """One query group before validation (public fields + what validation needs)."""
+
+    index: int
+    object_id: str
+    category: str
+    query_time: float
+    sampling: str
+    candidates: list[str] = field(default_factory=list)
+    start_pose: tuple[float, float, float, float] | None = None
+    true_slots: dict[str, int] = field(default_factory=dict)  # variant -> slot index (private)
+
+
+def sample_queries(hw: HouseholdWorlds, params: TaskParams, rng: np.random.Generator) -> list[Query]:
+    """Query times and targets: natural times plus mechanism windows of the routine world."""
+    n_total = params.queries_per_scene_day * hw.days
+    n_mech = int(round(n_total * params.mechanism_share))
+    objs = hw.objects
+    queries: list[Query] = []
+    # Natural: a uniform day, a uniform waking time, a uniform object.
+    lo, hi = params.natural_hours
+    days = rng.integers(0, hw.days, n_total - n_mech)
+    times = days * DAY + rng.uniform(lo * 3600.0, hi * 3600.0, len(days))
+    picks = rng.integers(0, len(objs), len(days))
+    queries += [Query(0, objs.object_ids[p], objs.categories[p], float(t), "natural")
+                for t, p in zip(times, picks, strict=True)]
+    # Mechanism windows: after a routine-object move or a personal object's drop.
+    queries += _mechanism_queries(hw, params, rng, n_mech)
+    queries.sort(key=lambda q: (q.query_time, q.object_id))
+    for i, q in enumerate(queries):
+        q.index = i
+    return queries
+
+
+def _mechanism_queries(hw: HouseholdWorlds, params: TaskParams, rng: np.random.Generator,
+                       n: int) -> list[Query]:
+    ev = hw.worlds["routine"]
+    if n == 0 or ev.num_rows == 0:
+        return []
+    mob = np.asarray(ev["mobility"].to_pylist(), dtype=object)
+    to_state = np.asarray(ev["to_state"].to_pylist(), dtype=object)
+    routine = np.flatnonzero(mob == "routine")
+    drops = np.flatnonzero((mob == "personal") & (to_state != "carried"))
+    pools = [("routine_stage", routine), ("personal_drop", drops)]
+    pools = [(k, p) for k, p in pools if len(p)]
+    if not pools:
+        return []
+    t = np.asarray(ev["t"].to_numpy(zero_copy_only=False))
+    obj = ev["object_id"].to_pylist()
+    cats = dict(zip(hw.objects.object_ids, hw.objects.categories, strict=True))
+    out = []
+    lo, hi = params.mechanism_window_s
+    for k in range(n):
+        kind, pool = pools[k % len(pools)]
+        e = int(pool[rng.integers(0, len(pool))])
+        qt = float(t[e] + rng.uniform(lo, hi))
+        if qt >= hw.days * DAY:
+            continue
+        out.append(Query(0, obj[e], cats[obj[e]], qt, kind))
+    return out
+
+
+# -- candidates, start poses, validity ---------------------------------------------------
+
+
+def _slot_table(index: SceneIndex) -> dict[str, np.ndarray]:
+    s = index.slots
+    return {"id": s.slot_id.to_numpy(), "rec": s.receptacle_id.to_numpy(),
+            "xyz": s[["x", "y", "z"]].to_numpy(dtype=np.float64)}
+
+
+def candidate_states(hw: HouseholdWorlds, index: SceneIndex, q: Query, params: TaskParams,
+                     rng: np.random.Generator) -> list[str]:
+    """Legal receptacles of the target (kept ones), as public state ids, true states first-free.
+
+    The list is identical for the paired worlds; it always holds the true receptacle of
+    each world when the target is placed, and is sorted so its order says nothing.
+    """
+    kept = set(index.kept_receptacles())
+    legal = [r for r in hw.object_row(q.object_id)["legal_receptacles"] if r in kept]
+    slots = hw.slots
+    truth = {slots["rec"][s] for s in q.true_slots.values() if s != UNPLACED}
+    others = sorted(set(legal) - truth)
+    room = max(params.max_candidates - len(truth), 0)
+    if len(others) > room:
+        others = sorted(rng.choice(others, size=room, replace=False).tolist())
+    states = sorted(receptacle_state_id(hw.root_seed, hw.scene_id, r) for r in truth | set(others))
+    return [*states, UNKNOWN]
+
+
+class GoalViewpoints:
+    """Success viewpoints per slot (visible fraction >= success threshold), looked up once."""
+
+    def __init__(self, index: SceneIndex) -> None:
+        v = index.visibility
+        good = v[v.visible_fraction >= index.params.success_visible_fraction]
+        vps = index.viewpoints.set_index("viewpoint_id")
+        self.poses: dict[str, np.ndarray] = {}
+        for slot_id, rows in good.groupby("slot_id", sort=True):
+            ids = rows.viewpoint_id.tolist()
+            self.poses[slot_id] = vps.loc[ids, ["x", "y", "z", "yaw", "pitch"]].to_numpy(dtype=np.float64)
+
+    def of(self, slot_id: str) -> np.ndarray:
+        """(n, 5) x, y, z, yaw, pitch of the slot's success viewpoints (n may be 0)."""
+        return self.poses.get(slot_id, np.zeros((0, 5)))
+
+
+def oracle_path_m(index: SceneIndex, goals: GoalViewpoints, start_xy: np.ndarray, slot_id: str) -> float:
+    """Shortest geodesic from the start to any success viewpoint of the slot (inf if none)."""
+    v = goals.of(slot_id)
+    if len(v) == 0:
+        return float("inf")
+    return float(index.nav.geodesic_many(start_xy, v[:, :2]).min())
+
+
+def choose_start(index: SceneIndex, slots: dict[str, np.ndarray], q: Query, params: TaskParams,
+                 rng: np.random.Generator) -> tuple[tuple[float, float, float, float] | None, str]:
+    """A start pose on the floor, >= 3 m geodesic from the target and not revealing it in any world."""
+    placed = [s for s in q.true_slots.values() if s != UNPLACED]
+    if not placed:
+        return None, "target_not_placed"
+    cam_h = index.params.camera_height_m
+    for _ in range(params.start_tries):
+        xy = index.nav.random_points(1, rng)[0]
+        far = all(index.nav.geodesic(xy, slots["xyz"][s, :2]) >= params.start_min_geodesic_m for s in placed)
+        if not far:
+            continue
+        yaw = float(rng.uniform(-np.pi, np.pi))
+        z = float(index.nav.floor_height(xy[None])[0]) + cam_h
+        pose = np.array([xy[0], xy[1], z, yaw, 0.0])
+        hidden = all(index.object_visible_fraction(pose, slots["id"][s]) <= params.start_max_visible_fraction
+                     for s in placed)
+        if hidden:
+            return (float(xy[0]), float(xy[1]), float(z - cam_h), yaw), ""
+    return None, "no_valid_start"
+
+
+def validate(hw: HouseholdWorlds, q: Query) -> str:
+    """The first failed validity rule of the group in any world ("" when all hold)."""
+    slots = hw.slots
+    for v in VARIANTS:
+        s = q.true_slots[v]
+        if len(hw.histories[v].seen_rows(q.object_id, q.query_time)) == 0:
+            return f"no_positive_observation_{v}"  # rule (i)
+        if s == UNPLACED:
+            return f"target_carried_{v}"  # rule (ii): state unknown to any viewpoint
+        if len(hw.goals.of(slots["id"][s])) == 0:
+            return f"no_valid_viewpoint_{v}"  # rule (iii)
+    # Rule (iv) is checked by choose_start; rule (v) holds by construction: every public
+    # history is cut at the query time (memory.target_history) and audited later.
+    return ""
+
+
+def admit(hw: HouseholdWorlds, index: SceneIndex, queries: list[Query], params: TaskParams,
+          rng_for) -> tuple[list[Query], Counter]:
+    """Fill true states, candidates and start poses; keep the valid groups, count the rest."""
+    rejected: Counter = Counter()
+    kept: list[Query] = []
+    for q in queries:
+        q.true_slots = {v: int(hw.timelines[v].state_at(q.query_time)[hw.objects.index_of()[q.object_id]])
+                        for v in VARIANTS}
+        reason = validate(hw, q)
+        if not reason:
+            rng = rng_for(q.index)
+            q.start_pose, reason = choose_start(index, hw.slots, q, params, rng)
+            if not reason:
+                q.candidates = candidate_states(hw, index, q, params, rng)
+        if reason:
+            rejected[reason] += 1
+            continue
+        kept.append(q)
+    return kept, rejected
