@@ -137,6 +137,8 @@ def episodes_stage(ctx: StageContext) -> dict[str, int]:
     tp = queries.TaskParams.from_manifest(ctx.config["tasks"])
     sampled = queries.sample_queries(hw, tp, ctx.rng(sid, "queries"))
     kept, rejected = queries.admit(hw, index, sampled, tp, lambda i: ctx.rng(sid, "start", i))
+    kept, straddling = tasks.assign_splits(hw, kept)
+    rejected.update(straddling)
     eps = tasks.build_episodes(hw, index, kept, tp, k=bench["history_capacity_k"],
                                success_radius_m=bench["success_radius_m"],
                                schema_version=schemas.schema_version("episode_public"))

@@ -75,6 +75,9 @@ class HouseholdWorlds:
     histories: dict[str, HistoryIndex] = field(init=False)
     goals: GoalViewpoints = field(init=False)
     slots: dict[str, np.ndarray] = field(init=False)
+    fields: DistanceFields = field(init=False)
+    kept_receptacles: frozenset[str] = field(init=False)
+    _rows: dict[str, dict[str, Any]] = field(init=False)
 
     def attach(self, index: SceneIndex) -> HouseholdWorlds:
         """Index the worlds, histories and goal viewpoints once for many queries."""
@@ -86,6 +89,9 @@ class HouseholdWorlds:
         self.histories = {v: HistoryIndex(self.observations[v]) for v in VARIANTS}
         self.goals = GoalViewpoints(index)
         self.slots = _slot_table(index)
+        self.fields = DistanceFields(index, self.slots, self.goals)
+        self.kept_receptacles = frozenset(index.kept_receptacles())
+        self._rows = {o["object_id"]: o for o in rows}
         return self
 
     @property
@@ -93,7 +99,7 @@ class HouseholdWorlds:
         return self.profile["household_id"]
 
     def object_row(self, object_id: str) -> dict[str, Any]:
-        return next(o for o in self.profile["objects"] if o["object_id"] == object_id)
+        return self._rows[object_id]
 
 
 @dataclass
@@ -108,6 +114,7 @@ class Query:
     candidates: list[str] = field(default_factory=list)
     start_pose: tuple[float, float, float, float] | None = None
     true_slots: dict[str, int] = field(default_factory=dict)  # variant -> slot index (private)
+    split: str = ""  # set by tasks.assign_splits
 
 
 def sample_queries(hw: HouseholdWorlds, params: TaskParams, rng: np.random.Generator) -> list[Query]:
@@ -165,7 +172,45 @@ def _mechanism_queries(hw: HouseholdWorlds, params: TaskParams, rng: np.random.G
 def _slot_table(index: SceneIndex) -> dict[str, np.ndarray]:
     s = index.slots
     return {"id": s.slot_id.to_numpy(), "rec": s.receptacle_id.to_numpy(),
-            "xyz": s[["x", "y", "z"]].to_numpy(dtype=np.float64)}
+            "xyz": s[["x", "y", "z"]].to_numpy(dtype=np.float64), "yaw": s.yaw.to_numpy(dtype=np.float64),
+            "ext": s[["ext_x", "ext_y", "ext_z"]].to_numpy(dtype=np.float64)}
+
+
+class DistanceFields:
+    """Geodesic distance fields to each slot and to its goal viewpoints, computed once per slot.
+
+    Many queries share a target slot, so one multi-source field per slot turns every
+    start-pose and oracle-path check into a grid lookup.
+    """
+
+    def __init__(self, index: SceneIndex, slots: dict[str, np.ndarray], goals: GoalViewpoints) -> None:
+        self.index, self.slots, self.goals = index, slots, goals
+        self._to_slot: dict[int, np.ndarray] = {}
+        self._to_goals: dict[int, np.ndarray] = {}
+
+    def _lookup(self, field: np.ndarray, xy: np.ndarray) -> np.ndarray:
+        xy = np.atleast_2d(xy)
+        rc = self.index.world_to_cell(xy)
+        ny, nx = field.shape
+        inside = (rc[:, 0] >= 0) & (rc[:, 0] < ny) & (rc[:, 1] >= 0) & (rc[:, 1] < nx)
+        out = np.full(len(xy), np.inf)
+        r, c = rc[inside, 0], rc[inside, 1]
+        out[inside] = field[r, c] + np.linalg.norm(xy[inside] - self.index.cell_to_world(rc[inside]), axis=1)
+        return out
+
+    def to_slot(self, slot: int, xy: np.ndarray) -> np.ndarray:
+        """(m,) geodesic metres from each point to the slot's centre on the floor."""
+        if slot not in self._to_slot:
+            self._to_slot[slot] = self.index.distance_field(self.slots["xyz"][slot:slot + 1, :2])
+        return self._lookup(self._to_slot[slot], xy)
+
+    def to_goal(self, slot: int, xy: np.ndarray) -> np.ndarray:
+        """(m,) geodesic metres from each point to the nearest success viewpoint of the slot."""
+        if slot not in self._to_goals:
+            v = self.goals.of(self.slots["id"][slot])
+            self._to_goals[slot] = (self.index.distance_field(v[:, :2]) if len(v)
+                                    else np.full(self.index.nav.shape, np.inf))
+        return self._lookup(self._to_goals[slot], xy)
 
 
 def candidate_states(hw: HouseholdWorlds, index: SceneIndex, q: Query, params: TaskParams,
@@ -175,8 +220,7 @@ def candidate_states(hw: HouseholdWorlds, index: SceneIndex, q: Query, params: T
     The list is identical for the paired worlds; it always holds the true receptacle of
     each world when the target is placed, and is sorted so its order says nothing.
     """
-    kept = set(index.kept_receptacles())
-    legal = [r for r in hw.object_row(q.object_id)["legal_receptacles"] if r in kept]
+    legal = [r for r in hw.object_row(q.object_id)["legal_receptacles"] if r in hw.kept_receptacles]
     slots = hw.slots
     truth = {slots["rec"][s] for s in q.true_slots.values() if s != UNPLACED}
     others = sorted(set(legal) - truth)
@@ -204,33 +248,42 @@ class GoalViewpoints:
         return self.poses.get(slot_id, np.zeros((0, 5)))
 
 
-def oracle_path_m(index: SceneIndex, goals: GoalViewpoints, start_xy: np.ndarray, slot_id: str) -> float:
+def oracle_path_m(fields: DistanceFields, start_xy: np.ndarray, slot: int) -> float:
     """Shortest geodesic from the start to any success viewpoint of the slot (inf if none)."""
-    v = goals.of(slot_id)
-    if len(v) == 0:
-        return float("inf")
-    return float(index.nav.geodesic_many(start_xy, v[:, :2]).min())
+    return float(fields.to_goal(slot, start_xy)[0])
 
 
-def choose_start(index: SceneIndex, slots: dict[str, np.ndarray], q: Query, params: TaskParams,
+def _may_see(index: SceneIndex, slots: dict[str, np.ndarray], pose: np.ndarray, slot: int) -> bool:
+    """Cheap necessary condition for the slot's box to be visible: inside the horizontal fov."""
+    d = slots["xyz"][slot, :2] - pose[:2]
+    dist = float(np.hypot(*d))
+    radius = float(np.linalg.norm(slots["ext"][slot, :2])) / 2.0
+    if dist <= radius:
+        return True
+    off = abs((np.arctan2(d[1], d[0]) - pose[3] + np.pi) % (2 * np.pi) - np.pi)
+    return off <= np.radians(index.params.hfov_deg) / 2.0 + np.arcsin(min(1.0, radius / dist))
+
+
+def choose_start(index: SceneIndex, fields: DistanceFields, q: Query, params: TaskParams,
                  rng: np.random.Generator) -> tuple[tuple[float, float, float, float] | None, str]:
     """A start pose on the floor, >= 3 m geodesic from the target and not revealing it in any world."""
-    placed = [s for s in q.true_slots.values() if s != UNPLACED]
+    placed = sorted({s for s in q.true_slots.values() if s != UNPLACED})
     if not placed:
         return None, "target_not_placed"
-    cam_h = index.params.camera_height_m
-    for _ in range(params.start_tries):
-        xy = index.nav.random_points(1, rng)[0]
-        far = all(index.nav.geodesic(xy, slots["xyz"][s, :2]) >= params.start_min_geodesic_m for s in placed)
-        if not far:
-            continue
-        yaw = float(rng.uniform(-np.pi, np.pi))
-        z = float(index.nav.floor_height(xy[None])[0]) + cam_h
-        pose = np.array([xy[0], xy[1], z, yaw, 0.0])
-        hidden = all(index.object_visible_fraction(pose, slots["id"][s]) <= params.start_max_visible_fraction
+    slots, cam_h = fields.slots, index.params.camera_height_m
+    xy = index.nav.random_points(params.start_tries, rng)
+    yaws = rng.uniform(-np.pi, np.pi, params.start_tries)
+    far = np.all([fields.to_slot(s, xy) >= params.start_min_geodesic_m for s in placed], axis=0)
+    for k in np.flatnonzero(far):
+        z = float(index.nav.floor_height(xy[k:k + 1])[0]) + cam_h
+        pose = np.array([xy[k, 0], xy[k, 1], z, yaws[k], 0.0])
+        hidden = all(not _may_see(index, slots, pose, s)
+                     or index.object_visible_fraction(pose, slots["id"][s]) <= params.start_max_visible_fraction
                      for s in placed)
-        if hidden:
-            return (float(xy[0]), float(xy[1]), float(z - cam_h), yaw), ""
+        # The field lookup is exact up to one cell; confirm the distance rule exactly.
+        exact = all(index.geodesic(xy[k], slots["xyz"][s, :2]) >= params.start_min_geodesic_m for s in placed)
+        if hidden and exact:
+            return (float(xy[k, 0]), float(xy[k, 1]), float(z - cam_h), float(yaws[k])), ""
     return None, "no_valid_start"
 
 
@@ -255,13 +308,14 @@ def admit(hw: HouseholdWorlds, index: SceneIndex, queries: list[Query], params: 
     """Fill true states, candidates and start poses; keep the valid groups, count the rest."""
     rejected: Counter = Counter()
     kept: list[Query] = []
-    for q in queries:
-        q.true_slots = {v: int(hw.timelines[v].state_at(q.query_time)[hw.objects.index_of()[q.object_id]])
+    position = hw.objects.index_of()
+    for q in queries:  # sampled in time order, so each timeline only moves forward
+        q.true_slots = {v: int(hw.timelines[v].state_at(q.query_time)[position[q.object_id]])
                         for v in VARIANTS}
         reason = validate(hw, q)
         if not reason:
             rng = rng_for(q.index)
-            q.start_pose, reason = choose_start(index, hw.slots, q, params, rng)
+            q.start_pose, reason = choose_start(index, hw.fields, q, params, rng)
             if not reason:
                 q.candidates = candidate_states(hw, index, q, params, rng)
         if reason:

@@ -14,6 +14,7 @@ the next run resumes at the first stage without one.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import logging
@@ -28,12 +29,32 @@ from typing import Any
 import numpy as np
 
 from . import __version__, seeding
+from .config import REPO_ROOT
 from .errors import StageError
 from .parquet_io import UMASK, atomic_write_json, canonical_json
 
 log = logging.getLogger(__name__)
 
 DONE_MARKER = "_stage.json"
+
+
+#: Folders whose contents define what the code does; any change there invalidates the cache.
+CODE_FOLDERS = ("evoworld_build", "adapters", "schemas", "manifests")
+
+
+@functools.cache
+def code_fingerprint() -> str:
+    """Package version plus a hash of the code and data files that define stage behaviour.
+
+    Hashing the files (not only the version string) means an edited stage never serves a
+    stale cached output; the price is that any code change re-runs every stage once.
+    """
+    h = hashlib.sha256(__version__.encode())
+    for folder in CODE_FOLDERS:
+        for path in sorted((REPO_ROOT / folder).rglob("*")):
+            if path.is_file() and "__pycache__" not in path.parts and path.suffix != ".pyc":
+                h.update(path.relative_to(REPO_ROOT).as_posix().encode() + b"\0" + path.read_bytes())
+    return f"{__version__}+{h.hexdigest()[:16]}"
 
 
 def config_hash(config: Mapping[str, Any]) -> str:
@@ -111,7 +132,7 @@ class RunResult:
     records: list[StageRecord]
 
     def log_dict(self) -> dict[str, Any]:
-        return {"code_version": __version__,
+        return {"code_version": code_fingerprint(),
                 "stages": [r.__dict__ for r in self.records]}
 
 
@@ -124,7 +145,7 @@ def _stage_key(stage: Stage, config: Mapping[str, Any], input_keys: Mapping[str,
     payload = {
         "stage": stage.name,
         "stage_version": stage.version,
-        "code_version": __version__,
+        "code_version": code_fingerprint(),
         "config": {k: config[k] for k in stage.config_keys},
         "inputs": dict(sorted(input_keys.items())),
         # The seed enters the key through a one-way derivation, never in clear.

@@ -77,10 +77,10 @@ def assign_protocols(queries: list[Query], heldout: bool, params: TaskParams,
     return [("N5" if heldout and p in NAVIGATION else p) for p in protos]
 
 
-def _target_pose(index: SceneIndex, slot: int) -> list[float]:
-    s = index.slots.iloc[slot]
-    half = float(s.yaw) / 2.0
-    return [float(s.x), float(s.y), float(s.z), math.cos(half), 0.0, 0.0, math.sin(half)]
+def _target_pose(slots: dict[str, np.ndarray], slot: int) -> list[float]:
+    """Position (m) and yaw-only rotation quaternion w, x, y, z of the target's slot."""
+    half = float(slots["yaw"][slot]) / 2.0
+    return [*(float(c) for c in slots["xyz"][slot]), math.cos(half), 0.0, 0.0, math.sin(half)]
 
 
 
@@ -159,12 +159,12 @@ def build_episodes(hw: HouseholdWorlds, index: SceneIndex, queries: list[Query],
     secret = seeding.id_secret(hw.root_seed)
     info = _StateInfo(hw, index)
     slot_ids = index.slots.slot_id.to_numpy()
-    group_split = _group_splits(hw, queries)
     hists, goals = hw.histories, hw.goals
     event_times = {v: _event_times(hw.worlds[v]) for v in VARIANTS}
     pub_rows, priv_rows, history_ids = [], [], set()
     counts: Counter = Counter()
-    for q, proto, split in zip(queries, protos, group_split, strict=True):
+    for q, proto in zip(queries, protos, strict=True):
+        split = q.split
         qrng = seeding.rng(hw.root_seed, "tasks", hw.scene_id, hw.household_id, "query", q.index)
         families = ["P", proto]
         if proto in (*NAVIGATION, "N5") and qrng.random() < params.vln_share:
@@ -173,7 +173,7 @@ def build_episodes(hw: HouseholdWorlds, index: SceneIndex, queries: list[Query],
         eqa_kind = EQA_TYPES[int(qrng.integers(0, len(EQA_TYPES)))]
         eqa_room = _eqa_room(info, q, qrng)
         start = np.array(q.start_pose[:2])
-        oracle = {v: oracle_path_m(index, goals, start, slot_ids[q.true_slots[v]]) for v in VARIANTS}
+        oracle = {v: oracle_path_m(hw.fields, start, q.true_slots[v]) for v in VARIANTS}
         path_budget = params.path_budget_factor * max(oracle.values()) + params.path_budget_slack_m
         n_insp = min(len(q.candidates) - 1, params.max_inspections)
         time_budget = path_budget / params.agent_speed_m_s + n_insp * params.inspection_time_s
@@ -186,8 +186,7 @@ def build_episodes(hw: HouseholdWorlds, index: SceneIndex, queries: list[Query],
                 ev_ids = hist.evidence[hist.history(q.object_id, q.query_time, k)].tolist()
                 history_ids.update(ev_ids)
                 slot = q.true_slots[v]
-                true_state = receptacle_state_id(hw.root_seed, hw.scene_id,
-                                                 index.slots.receptacle_id.iloc[slot])
+                true_state = receptacle_state_id(hw.root_seed, hw.scene_id, hw.slots["rec"][slot])
                 eid = seeding.opaque_id(secret, hw.scene_id, hw.household_id, "episode", q.index,
                                         family, v, prefix="ep_")
                 pub_rows.append({
@@ -209,7 +208,7 @@ def build_episodes(hw: HouseholdWorlds, index: SceneIndex, queries: list[Query],
                     "episode_id": eid,
                     "world_id": events["world_id"][0].as_py() if events.num_rows else f"static:{hw.household_id}",
                     "world_variant": v, "current_state": true_state,
-                    "target_pose": _target_pose(index, slot),
+                    "target_pose": _target_pose(hw.slots, slot),
                     "valid_viewpoints": goals.of(slot_ids[slot]).reshape(-1).tolist(),
                     "transition_class": transition_class(hist, q.object_id, q.query_time, true_state, info,
                                                          event_times[v].get(q.object_id, _NO_EVENTS)),
@@ -238,14 +237,41 @@ def _event_times(events: pa.Table) -> dict[str, np.ndarray]:
     return {o: np.sort(t[obj == o]) for o in np.unique(obj)}
 
 
-def _group_splits(hw: HouseholdWorlds, queries: list[Query]) -> list[str]:
-    """Split per group: held-out homes are test; else by day with linked groups kept together."""
+def assign_splits(hw: HouseholdWorlds, queries: list[Query]) -> tuple[list[Query], Counter]:
+    """Give each group its split; keep linked groups together; never let a day straddle splits.
+
+    Held-out homes are test. Elsewhere a group's split is its day's, and groups are linked
+    when they are near-duplicates (same target within the same hour) or probe the same
+    hidden transition (same target, same last move within the day before the query, in any
+    world). A linked unit goes to the split of its earliest member; members whose own day
+    belongs to another split are rejected rather than moved, so splits share no day.
+    """
+    rejected: Counter = Counter()
     if hw.heldout:
-        return ["test"] * len(queries)
+        for q in queries:
+            q.split = "test"
+        return queries, rejected
     days = np.array([int(q.query_time // DAY) for q in queries], dtype=np.int64)
-    # Near-duplicates: the same target queried within an hour are one unit.
-    keys = [[("near", q.object_id, int(q.query_time // 3600))] for q in queries]
-    return splits.assign_groups(days, keys).tolist()
+    times = {v: _event_times(hw.worlds[v]) for v in VARIANTS}
+    keys = []
+    for q in queries:
+        k = [("near", q.object_id, int(q.query_time // 3600))]
+        for v in VARIANTS:
+            t = times[v].get(q.object_id, _NO_EVENTS)
+            n = int(np.searchsorted(t, q.query_time, side="right"))
+            if n and q.query_time - t[n - 1] <= DAY:
+                k.append(("transition", v, q.object_id, n))
+        keys.append(k)
+    unit_split = splits.assign_groups(days, keys)
+    own_split = splits.split_of_day(days)
+    kept = []
+    for q, unit, own in zip(queries, unit_split, own_split, strict=True):
+        if unit != own:
+            rejected["group_straddles_split"] += 1
+            continue
+        q.split = str(own)
+        kept.append(q)
+    return kept, rejected
 
 
 def _other_object(hw: HouseholdWorlds, q: Query, rng: np.random.Generator) -> tuple[str, str]:

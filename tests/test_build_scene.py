@@ -82,9 +82,11 @@ def test_histories_end_at_the_query(built):
     for split in ("train", "val", "test"):
         hist = pq.read_table(scene_out / "public" / split / "history" / "part-00000.parquet")
         t_of = dict(zip(hist["evidence_id"].to_pylist(), hist["t"].to_pylist(), strict=True))
-        for table in _tables(scene_out / "public", split, "P").values():
-            for row in table.select(["query_time", "history_evidence_ids"]).to_pylist():
-                assert all(t_of[e] <= row["query_time"] for e in row["history_evidence_ids"])
+        episodes = [pq.read_table(p) for p in (scene_out / "public" / split).glob("[!h]*/*.parquet")]
+        rows = [r for t in episodes for r in t.select(["query_time", "history_evidence_ids"]).to_pylist()]
+        assert rows and any(r["history_evidence_ids"] for r in rows)
+        for row in rows:
+            assert all(t_of[e] <= row["query_time"] for e in row["history_evidence_ids"])
 
 
 def test_paired_worlds_share_every_public_query_field(built):
@@ -134,3 +136,52 @@ def test_two_builds_with_the_same_seed_are_byte_identical(tmp_path):
                 for tree in ("public", "private") for p in sorted((root / tree).rglob("*")) if p.is_file()}
 
     assert digests(a) == digests(b)
+
+
+def test_every_retained_episode_satisfies_the_validity_rules(built):
+    """Rules (i)-(v) of the paper's appendix, re-checked from the written shards."""
+    import numpy as np
+
+    from evoworld_build import replay
+
+    scene_out, _, _ = built
+    index = replay.SceneIndex.load(scene_out / "stages" / "scene_index" / "index")
+    logs = {v: pq.read_table(scene_out / "stages" / "patrol" / "public" / f"{v}.parquet")
+            for v in ("static", "routine", "random")}
+    seen = {v: {} for v in logs}
+    for v, log in logs.items():
+        for o, t, out in zip(log["object_id"].to_pylist(), log["t"].to_pylist(), log["outcome"].to_pylist(),
+                             strict=True):
+            if out == "seen":
+                seen[v][o] = min(seen[v].get(o, np.inf), t)
+    pub = pa.concat_tables(list(_tables(scene_out, "public", "N2").values()))
+    priv = pa.concat_tables(list(_tables(scene_out, "private", "N2").values()))
+    answers = {r["episode_id"]: r for r in priv.to_pylist()}
+    assert pub.num_rows
+    for ep in pub.to_pylist():
+        ans = answers[ep["episode_id"]]
+        v, t = ans["world_variant"], ep["query_time"]
+        assert seen[v].get(ep["object_id"], np.inf) <= t  # (i) a positive before the query
+        assert ans["current_state"] in ep["candidate_states"]  # (ii) the state is known ...
+        x, y, z = ans["target_pose"][:3]
+        slot = index.slots[(abs(index.slots.x - x) < 1e-9) & (abs(index.slots.y - y) < 1e-9)]
+        assert len(slot) == 1  # ... and on a collision-free slot
+        assert len(ans["valid_viewpoints"]) >= 5  # (iii) at least one valid viewpoint
+        sx, sy, sz, yaw = ep["start_pose"]
+        assert index.is_navigable(np.array([[sx, sy]]))[0]  # (iv) on the floor,
+        assert index.geodesic(np.array([sx, sy]), np.array([x, y])) >= 3.0  # >= 3 m away,
+        cam = np.array([sx, sy, sz + index.params.camera_height_m, yaw, 0.0])
+        assert index.object_visible_fraction(cam, slot.slot_id.iloc[0]) <= 0.02  # not revealing it
+        # (v) is test_histories_end_at_the_query
+
+
+def test_splits_share_no_day(built):
+    scene_out, _, _ = built
+    days = {}
+    for split in ("train", "val", "test"):
+        tables = [pq.read_table(p) for p in (scene_out / "public" / split).glob("[!h]*/*.parquet")]
+        days[split] = {int(t // 86400) for table in tables for t in table["query_time"].to_pylist()}
+    assert days["train"] and days["test"]
+    assert not (days["train"] & days["val"]) and not (days["train"] & days["test"])
+    assert not (days["val"] & days["test"])
+    assert max(days["train"]) <= 79 and min(days["test"]) >= 85
