@@ -36,7 +36,7 @@ from .queries import (
 from .replay import SceneIndex
 
 NAVIGATION = ("N1", "N2", "N3", "N4")
-EQA_TYPES = ("existence", "location", "temporal_order", "count", "comparison")
+EQA_TYPES = ("existence", "location", "temporal_order", "count", "comparison", "compositional")
 
 
 @dataclass
@@ -123,6 +123,7 @@ def eqa_question(kind: str, q: Query, other: tuple[str, str], room: str) -> str:
         "temporal_order": f"Was the {cat} last seen before the {other_cat} was last seen?",
         "count": f"How many times was the {cat} seen in the last 24 hours?",
         "comparison": f"Which was seen more often in the last 24 hours, the {cat} or the {other_cat}?",
+        "compositional": f"Were the {cat} and the {other_cat} last seen in the same room?",
     }[kind]
 
 
@@ -143,6 +144,11 @@ def eqa_answer(kind: str, hist: memory.HistoryIndex, q: Query, other: tuple[str,
         return "yes" if hist.t[mine[-1]] < hist.t[theirs[-1]] else "no"
     if kind == "count":
         return str(len(hist.seen_rows(q.object_id, q.query_time, day_ago)))
+    if kind == "compositional":
+        if not len(mine) or not len(theirs):
+            return "unknown"
+        same = info.room(hist.state[mine[-1]]) == info.room(hist.state[theirs[-1]])
+        return "yes" if same else "no"
     a = len(hist.seen_rows(q.object_id, q.query_time, day_ago))
     b = len(hist.seen_rows(other[0], q.query_time, day_ago))
     return q.category if a > b else other[1] if b > a else "same"
@@ -199,7 +205,7 @@ def build_episodes(hw: HouseholdWorlds, index: SceneIndex, queries: list[Query],
                     "candidate_states": q.candidates, "history_evidence_ids": ev_ids,
                     "budget_path_m": round(path_budget, 3), "budget_inspections": n_insp,
                     "budget_time_s": round(time_budget, 3), "success_radius_m": success_radius_m,
-                    "language_goal": _vln_goal(q, info) if family == "VLN" else None,
+                    "language_goal": _vln_goal(q, hw.object_row(q.object_id)["home_region"]) if family == "VLN" else None,
                     "question": eqa_question(eqa_kind, q, other, eqa_room) if family == "EQA" else None,
                     "answer_type": eqa_kind if family == "EQA" else None,
                 })
@@ -285,12 +291,15 @@ def _eqa_room(info: _StateInfo, q: Query, rng: np.random.Generator) -> str:
     return rooms[int(rng.integers(0, len(rooms)))] if rooms else "unknown"
 
 
-def _vln_goal(q: Query, info: _StateInfo) -> str:
-    """A templated language goal: the object described by its use and its legal rooms."""
-    rooms = sorted({info.room(s) for s in q.candidates if s != "unknown"})
-    where = " or ".join(r.replace("_", " ") for r in rooms[:3])
-    return (f"Find the {q.category.replace('_', ' ')} the household uses; it is usually kept in the "
-            f"{where}. Verify it visually before you stop.")
+def _vln_goal(q: Query, home_region: str) -> str:
+    """A templated language goal whose referent is grounded in the start of every history.
+
+    The home placement is the same in the paired worlds and is what the first patrol saw,
+    so the goal text is identical across them while still coming from the history.
+    """
+    home = room_of(home_region).replace("_", " ")
+    return (f"Find the {q.category.replace('_', ' ')} that was in the {home} when the robot first "
+            f"looked around; it may have been moved since. Verify it visually before you stop.")
 
 
 def _history_table(hw: HouseholdWorlds, evidence_ids: set[str]) -> pa.Table:

@@ -92,7 +92,7 @@ def test_histories_end_at_the_query(built):
 def test_paired_worlds_share_every_public_query_field(built):
     scene_out, _, _ = built
     table = pa.concat_tables(list(_tables(scene_out, "public", "N1").values()))
-    table = table.drop_columns(["episode_id", "history_evidence_ids", "split"])
+    table = table.drop_columns(["episode_id", "history_evidence_ids"])
     groups = {}
     for row in table.to_pylist():
         groups.setdefault(row["pair_group_id"], []).append(json.dumps(row, sort_keys=True))

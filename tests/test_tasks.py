@@ -75,6 +75,7 @@ def test_eqa_answers_use_only_the_past():
     assert tasks.eqa_answer("temporal_order", hist, q, other, "kitchen", info) == "yes"
     assert tasks.eqa_answer("count", hist, q, other, "kitchen", info) == "1"
     assert tasks.eqa_answer("comparison", hist, q, other, "kitchen", info) == "same"
+    assert tasks.eqa_answer("compositional", hist, q, other, "kitchen", info) == "no"
     assert "mug" in tasks.eqa_question("location", q, other, "kitchen")
 
 
@@ -85,3 +86,30 @@ def test_n4_schedule_lists_only_the_window():
          "slot_id": f"slot{i}"} for i, t in enumerate([50.0, 150.0, 5000.0])])
     sched = tasks.n4_schedule(ev, "mug", 100.0, 1800.0)
     assert sched == '[{"slot_id": "slot1", "time_s": 50.0, "to_state": "b"}]'
+
+
+def _hw(heldout: bool, times_h: list[float], moves: list[float]):
+    hw = queries.HouseholdWorlds.__new__(queries.HouseholdWorlds)
+    hw.heldout = heldout
+    ev = schemas.table_from_rows("world_event", [
+        {"world_id": "w", "variant": "routine", "event_index": i, "t": t, "day": int(t // 86400),
+         "object_id": "mug", "category": "mug", "from_state": "a", "to_state": "b", "cause": "activity",
+         "mobility": "routine", "slot_id": "s"} for i, t in enumerate(moves)])
+    hw.worlds = {"static": ev.slice(0, 0), "routine": ev, "random": ev.slice(0, 0)}
+    qs = [queries.Query(i, "mug", "mug", h * 3600.0, "natural") for i, h in enumerate(times_h)]
+    return hw, qs
+
+
+def test_linked_groups_never_straddle_a_split():
+    # Queries late on day 79 and early on day 80 probe the same move (made at 23:00 on day
+    # 79): one unit, so the day-80 member is rejected instead of leaking across the boundary.
+    hw, qs = _hw(False, [79 * 24 + 23.5, 80 * 24 + 0.5, 40 * 24 + 12], [(79 * 24 + 23) * 3600.0])
+    kept, rejected = tasks.assign_splits(hw, qs)
+    assert [(q.index, q.split) for q in kept] == [(0, "train"), (2, "train")]
+    assert rejected == Counter({"group_straddles_split": 1})
+
+
+def test_held_out_homes_are_test_only():
+    hw, qs = _hw(True, [3 * 24, 50 * 24, 88 * 24], [])
+    kept, rejected = tasks.assign_splits(hw, qs)
+    assert {q.split for q in kept} == {"test"} and not rejected
