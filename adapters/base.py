@@ -10,6 +10,8 @@ they go to :class:`Quarantine`, counted by reason with their first line numbers,
 from __future__ import annotations
 
 import dataclasses
+import functools
+import json
 from abc import ABC, abstractmethod
 from collections import Counter
 from collections.abc import Iterator
@@ -20,7 +22,7 @@ from typing import ClassVar
 
 import pyarrow as pa
 
-from evoworld_build.errors import SourceFormatError, describe
+from evoworld_build.errors import ConfigError, SourceFormatError, describe
 
 
 @dataclass(frozen=True, slots=True)
@@ -65,6 +67,23 @@ class SourceEvent:
 
 #: Column order of the source_event schema, for building tables from events.
 EVENT_FIELDS = tuple(f.name for f in dataclasses.fields(SourceEvent))
+
+
+@functools.cache
+def adapter_parameters(adapter_dir: Path) -> dict:
+    """``<adapter_dir>/parameters.json``: the adapter's numbers, each with tag and provenance."""
+    path = Path(adapter_dir) / "parameters.json"
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except (FileNotFoundError, json.JSONDecodeError) as exc:
+        msg = describe("adapter parameter file missing or not JSON", file=path, found=str(exc),
+                       fix="restore it from git")
+        raise ConfigError(msg) from exc
+
+
+def adapter_parameter(adapter_dir: Path, name: str):
+    """One value of :func:`adapter_parameters`."""
+    return adapter_parameters(Path(adapter_dir))[name]["value"]
 
 
 #: A quarantine reason with this prefix is a repair: the row was fixed and kept.

@@ -21,7 +21,6 @@ Both residents share every sensor, so sensor events carry no actor.
 from __future__ import annotations
 
 import functools
-import json
 import re
 from collections import OrderedDict
 from collections.abc import Iterator
@@ -31,7 +30,14 @@ from pathlib import Path
 
 import numpy as np
 
-from adapters.base import Adapter, Quarantine, SourceEvent, Unmapped
+from adapters.base import (
+    Adapter,
+    Quarantine,
+    SourceEvent,
+    Unmapped,
+    adapter_parameter,
+    adapter_parameters,
+)
 from adapters.vocab import normalize
 from evoworld_build.errors import ConfigError, SourceFormatError, describe
 
@@ -45,15 +51,13 @@ ACTOR_CONTEXT = "two-resident"
 
 # --------------------------------------------------------------------------- parameters
 
-@functools.cache
 def parameters() -> dict:
     """``parameters.json`` of this adapter (each value with its tag and provenance)."""
-    with open(HERE / "parameters.json", encoding="utf-8") as fh:
-        return json.load(fh)
+    return adapter_parameters(HERE)
 
 
 def _param(name: str):
-    return parameters()[name]["value"]
+    return adapter_parameter(HERE, name)
 
 
 def house_key(folder_name: str) -> str:

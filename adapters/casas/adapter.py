@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import csv
 import functools
-import json
 import re
 from collections import deque
 from collections.abc import Iterator
@@ -33,7 +32,14 @@ from datetime import date, datetime, timedelta
 from pathlib import Path
 from zoneinfo import ZoneInfo
 
-from adapters.base import Adapter, Quarantine, SourceEvent, Unmapped
+from adapters.base import (
+    Adapter,
+    Quarantine,
+    SourceEvent,
+    Unmapped,
+    adapter_parameter,
+    adapter_parameters,
+)
 from adapters.vocab import normalize
 from evoworld_build.errors import ConfigError, describe
 
@@ -50,15 +56,13 @@ ACTOR_RE = re.compile(r"^(R\d+)[_ ](.+)$")
 
 # --------------------------------------------------------------------------- data files
 
-@functools.cache
 def parameters() -> dict:
-    """``parameters.json`` (each value with its tag and provenance)."""
-    with open(HERE / "parameters.json", encoding="utf-8") as fh:
-        return json.load(fh)
+    """``parameters.json`` of this adapter (each value with its tag and provenance)."""
+    return adapter_parameters(HERE)
 
 
 def _param(name: str):
-    return parameters()[name]["value"]
+    return adapter_parameter(HERE, name)
 
 
 def _read_table(path: Path) -> list[dict[str, str]]:

@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import csv
 import functools
-import json
 import re
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -32,7 +31,14 @@ from pathlib import Path
 
 import numpy as np
 
-from adapters.base import Adapter, Quarantine, SourceEvent, Unmapped
+from adapters.base import (
+    Adapter,
+    Quarantine,
+    SourceEvent,
+    Unmapped,
+    adapter_parameter,
+    adapter_parameters,
+)
 from adapters.vocab import normalize
 from evoworld_build.errors import ConfigError, SourceFormatError, describe
 
@@ -48,14 +54,13 @@ OBJECT_TRACKS = {"LL_Left_Arm_Object": "left arm", "LL_Right_Arm_Object": "right
 ACTOR_CONTEXT = "single subject, scripted ADL run"
 
 
-@functools.cache
 def parameters() -> dict:
-    with open(HERE / "parameters.json", encoding="utf-8") as fh:
-        return json.load(fh)
+    """``parameters.json`` of this adapter (each value with its tag and provenance)."""
+    return adapter_parameters(HERE)
 
 
 def _param(name: str):
-    return parameters()[name]["value"]
+    return adapter_parameter(HERE, name)
 
 
 # --------------------------------------------------------------------------- maps
