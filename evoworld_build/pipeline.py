@@ -126,14 +126,14 @@ def patrol_stage(ctx: StageContext) -> dict[str, int]:
 def episodes_stage(ctx: StageContext) -> dict[str, int]:
     """Queries, validity, tasks and splits; written as public and private shards."""
     index = _index(ctx)
-    profile, events, _ = _world_inputs(ctx)
+    profile, events, world_ids = _world_inputs(ctx)
     obs = {v: parquet_io.read_table(ctx.inputs["patrol"] / "public" / f"{v}.parquet", schema="observation")
            for v in worlds.VARIANTS}
     sid = ctx.config["scene_id"]
     heldout = ctx.config["scene_split"] == "heldout"
     bench = ctx.config["benchmark"]
     hw = queries.HouseholdWorlds(sid, heldout, profile, events, obs, ctx.root_seed,
-                                 days=bench["days"]).attach(index)
+                                 days=bench["days"], world_ids=world_ids).attach(index)
     tp = queries.TaskParams.from_manifest(ctx.config["tasks"])
     sampled = queries.sample_queries(hw, tp, ctx.rng(sid, "queries"))
     kept, rejected = queries.admit(hw, index, sampled, tp, lambda i: ctx.rng(sid, "start", i))

@@ -70,6 +70,7 @@ class HouseholdWorlds:
     observations: dict[str, pa.Table]  # public observation log per variant
     root_seed: int
     days: int = 90
+    world_ids: dict[str, str] = field(default_factory=dict)  # variant -> private world id
     objects: ObjectSet = field(init=False)
     timelines: dict[str, WorldTimeline] = field(init=False)
     histories: dict[str, HistoryIndex] = field(init=False)
@@ -78,6 +79,7 @@ class HouseholdWorlds:
     fields: DistanceFields = field(init=False)
     kept_receptacles: frozenset[str] = field(init=False)
     _rows: dict[str, dict[str, Any]] = field(init=False)
+    slot_index: dict[str, int] = field(init=False)
 
     def attach(self, index: SceneIndex) -> HouseholdWorlds:
         """Index the worlds, histories and goal viewpoints once for many queries."""
@@ -92,6 +94,7 @@ class HouseholdWorlds:
         self.fields = DistanceFields(index, self.slots, self.goals)
         self.kept_receptacles = frozenset(index.kept_receptacles())
         self._rows = {o["object_id"]: o for o in rows}
+        self.slot_index = {sid: i for i, sid in enumerate(self.slots["id"].tolist())}
         return self
 
     @property
@@ -251,6 +254,29 @@ class GoalViewpoints:
 def oracle_path_m(fields: DistanceFields, start_xy: np.ndarray, slot: int) -> float:
     """Shortest geodesic from the start to any success viewpoint of the slot (inf if none)."""
     return float(fields.to_goal(slot, start_xy)[0])
+
+
+def dynamic_oracle_m(fields: DistanceFields, start_xy: np.ndarray, query_time: float, slot_at_query: int,
+                     schedule: list[tuple[float, int]], window_s: float, speed_m_s: float) -> float:
+    """Shortest time-feasible path for N4: reach a goal viewpoint while the target is there.
+
+    The target sits in ``slot_at_query`` from the query, then in each scheduled slot from
+    its time (``UNPLACED`` while carried) until the next change or the end of the window.
+    A segment is feasible when the agent, leaving at the query time at ``speed_m_s``,
+    reaches one of that slot's success viewpoints before the target leaves it (arriving
+    early and waiting is allowed). Returns the shortest feasible path (inf if none).
+    """
+    starts = [query_time, *(t for t, _ in schedule)]
+    slots = [slot_at_query, *(s for _, s in schedule)]
+    ends = [*starts[1:], query_time + window_s]
+    best = np.inf
+    for slot, end in zip(slots, ends, strict=True):
+        if slot == UNPLACED:
+            continue
+        length = float(fields.to_goal(slot, start_xy)[0])
+        if query_time + length / speed_m_s < end:
+            best = min(best, length)
+    return float(best)
 
 
 def _may_see(index: SceneIndex, slots: dict[str, np.ndarray], pose: np.ndarray, slot: int) -> bool:

@@ -24,13 +24,14 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from . import memory, schemas, seeding, splits
-from .observation import receptacle_state_id
+from .observation import UNPLACED, receptacle_state_id
 from .queries import (
     DAY,
     VARIANTS,
     HouseholdWorlds,
     Query,
     TaskParams,
+    dynamic_oracle_m,
     oracle_path_m,
 )
 from .replay import SceneIndex
@@ -101,14 +102,26 @@ def transition_class(hist: memory.HistoryIndex, object_id: str, t: float, true_s
     return "within_region" if info.room(last_state) == info.room(true_state) else "cross_region"
 
 
-def n4_schedule(events: pa.Table, object_id: str, t: float, window: float) -> str:
-    """JSON list of the target's hidden transitions in (t, t + window] (the N4 schedule)."""
+def n4_rows(events: pa.Table, object_id: str, t: float, window: float) -> list[dict]:
+    """The target's hidden transitions in (t, t + window]: seconds after the query, state, slot."""
     sel = events.filter(pc.and_(pc.and_(pc.equal(events["object_id"], object_id),
                                         pc.greater(events["t"], t)),
                                 pc.less_equal(events["t"], t + window)))
-    rows = [{"time_s": round(r["t"] - t, 3), "to_state": r["to_state"], "slot_id": r["slot_id"]}
+    return [{"time_s": round(r["t"] - t, 3), "to_state": r["to_state"], "slot_id": r["slot_id"]}
             for r in sel.select(["t", "to_state", "slot_id"]).to_pylist()]
-    return json.dumps(rows, sort_keys=True)
+
+
+def n4_schedule(events: pa.Table, object_id: str, t: float, window: float) -> str:
+    """JSON list of the target's hidden transitions in (t, t + window] (the N4 schedule)."""
+    return json.dumps(n4_rows(events, object_id, t, window), sort_keys=True)
+
+
+def _dynamic_oracle(hw: HouseholdWorlds, q: Query, v: str, start: np.ndarray, params: TaskParams) -> float:
+    rows = n4_rows(hw.worlds[v], q.object_id, q.query_time, params.n4_window_s)
+    schedule = [(q.query_time + r["time_s"], hw.slot_index[r["slot_id"]] if r["slot_id"] else UNPLACED)
+                for r in rows]
+    return dynamic_oracle_m(hw.fields, start, q.query_time, q.true_slots[v], schedule,
+                            params.n4_window_s, params.agent_speed_m_s)
 
 
 # -- EQA ---------------------------------------------------------------------------------
@@ -180,11 +193,15 @@ def build_episodes(hw: HouseholdWorlds, index: SceneIndex, queries: list[Query],
         eqa_room = _eqa_room(info, q, qrng)
         start = np.array(q.start_pose[:2])
         oracle = {v: oracle_path_m(hw.fields, start, q.true_slots[v]) for v in VARIANTS}
-        path_budget = params.path_budget_factor * max(oracle.values()) + params.path_budget_slack_m
+        if proto == "N4":
+            dynamic = {v: _dynamic_oracle(hw, q, v, start, params) for v in VARIANTS}
         n_insp = min(len(q.candidates) - 1, params.max_inspections)
-        time_budget = path_budget / params.agent_speed_m_s + n_insp * params.inspection_time_s
         query_id = seeding.opaque_id(secret, hw.scene_id, hw.household_id, "query", q.index, prefix="q_")
         for family in families:
+            paths = dynamic if family == "N4" else oracle
+            finite = [p for p in paths.values() if np.isfinite(p)] or list(oracle.values())
+            path_budget = params.path_budget_factor * max(finite) + params.path_budget_slack_m
+            time_budget = path_budget / params.agent_speed_m_s + n_insp * params.inspection_time_s
             group = seeding.opaque_id(secret, hw.scene_id, hw.household_id, "group", q.index, family,
                                       prefix="pg_")
             for v in VARIANTS:
@@ -212,16 +229,18 @@ def build_episodes(hw: HouseholdWorlds, index: SceneIndex, queries: list[Query],
                 events = hw.worlds[v]
                 priv_rows.append({
                     "episode_id": eid,
-                    "world_id": events["world_id"][0].as_py() if events.num_rows else f"static:{hw.household_id}",
+                    "world_id": hw.world_ids[v],
                     "world_variant": v, "current_state": true_state,
                     "target_pose": _target_pose(hw.slots, slot),
                     "valid_viewpoints": goals.of(slot_ids[slot]).reshape(-1).tolist(),
                     "transition_class": transition_class(hist, q.object_id, q.query_time, true_state, info,
                                                          event_times[v].get(q.object_id, _NO_EVENTS)),
-                    "oracle_path_m": round(oracle[v], 3),
+                    "oracle_path_m": round(paths[v], 3) if np.isfinite(paths[v]) else None,
                     "mobility": hw.object_row(q.object_id)["mobility"],
                     "query_activity": None,
                     "n4_schedule": n4_schedule(events, q.object_id, q.query_time, params.n4_window_s)
+                    if family == "N4" else None,
+                    "dynamic_member": bool(n4_rows(events, q.object_id, q.query_time, params.n4_window_s))
                     if family == "N4" else None,
                     "eqa_answer": eqa_answer(eqa_kind, hist, q, other, eqa_room, info) if family == "EQA" else None,
                 })

@@ -113,3 +113,24 @@ def test_held_out_homes_are_test_only():
     hw, qs = _hw(True, [3 * 24, 50 * 24, 88 * 24], [])
     kept, rejected = tasks.assign_splits(hw, qs)
     assert {q.split for q in kept} == {"test"} and not rejected
+
+
+class _Fields:
+    """Distance to the goals of slot k is 10 * k metres, from anywhere."""
+
+    def to_goal(self, slot, xy):
+        return np.array([10.0 * slot])
+
+
+def test_dynamic_oracle_takes_the_first_reachable_state():
+    from evoworld_build.observation import UNPLACED
+
+    f, speed = _Fields(), 1.0
+    # At the query the target is in slot 3 (30 m away) but moves at +20 s to slot 1 (10 m).
+    assert queries.dynamic_oracle_m(f, None, 0.0, 3, [(20.0, 1)], 600.0, speed) == 10.0
+    # It moves away from slot 1 at +5 s: slot 1 cannot be reached in time, slot 3 can.
+    assert queries.dynamic_oracle_m(f, None, 0.0, 1, [(5.0, 3)], 600.0, speed) == 30.0
+    # Carried for the rest of the window after +5 s, and slot 2 (20 m) not reached by then.
+    assert queries.dynamic_oracle_m(f, None, 0.0, 2, [(5.0, UNPLACED)], 600.0, speed) == float("inf")
+    # No schedule: the fixed oracle.
+    assert queries.dynamic_oracle_m(f, None, 0.0, 2, [], 600.0, speed) == 20.0
