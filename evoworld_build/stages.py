@@ -18,6 +18,7 @@ import functools
 import hashlib
 import json
 import logging
+import os
 import shutil
 import tempfile
 import time
@@ -197,21 +198,46 @@ def run_pipeline(stages: list[Stage], *, config: Mapping[str, Any], root_seed: i
     return RunResult(outputs, records)
 
 
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's live process
+        return True
+    return True
+
+
+def _remove_stale(folder: Path, key: str) -> None:
+    """Delete temp folders of this key left by killed runs (never those of live processes)."""
+    for stale in folder.glob(f".{key}.*.tmp"):
+        parts = stale.name.split(".")
+        pid = int(parts[2]) if len(parts) > 3 and parts[2].isdigit() else None
+        if pid is None or (pid != os.getpid() and not _pid_alive(pid)):
+            shutil.rmtree(stale, ignore_errors=True)
+
+
 def _run_one(stage: Stage, key: str, final: Path, outputs: Mapping[str, Path],
              config: Mapping[str, Any], root_seed: int) -> dict[str, int]:
     final.parent.mkdir(parents=True, exist_ok=True)
-    for stale in final.parent.glob(f".{key}.*.tmp"):  # left by a killed run
-        shutil.rmtree(stale, ignore_errors=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{key}.", suffix=".tmp", dir=final.parent))
+    _remove_stale(final.parent, key)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{key}.{os.getpid()}.", suffix=".tmp", dir=final.parent))
     tmp.chmod(0o777 & ~UMASK)  # mkdtemp makes 0700; cached outputs are meant to be shared
     try:
         ctx = StageContext(stage.name, {i: outputs[i] for i in stage.inputs},
                            {k: config[k] for k in stage.config_keys}, tmp, root_seed)
         counts = {k: int(v) for k, v in (stage.func(ctx) or {}).items()}
         atomic_write_json(tmp / DONE_MARKER, {"stage": stage.name, "key": key, "counts": counts})
-        if final.exists():  # an older incomplete entry without a marker
-            shutil.rmtree(final)
-        tmp.rename(final)
+        if final.exists() and not (final / DONE_MARKER).is_file():
+            shutil.rmtree(final)  # an older incomplete entry without a marker
+        try:
+            tmp.rename(final)
+        except OSError:
+            # Another process finished the same stage first; the outputs are identical
+            # (same key), so keep theirs.
+            if not (final / DONE_MARKER).is_file():
+                raise
+            shutil.rmtree(tmp, ignore_errors=True)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise

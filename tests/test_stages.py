@@ -149,3 +149,21 @@ def test_cache_key_does_not_contain_the_seed(tmp_path):
         assert str(seed) not in f.name
         if f.is_file():
             assert str(seed).encode() not in f.read_bytes()
+
+
+def test_two_processes_running_one_stage_do_not_break_each_other(tmp_path):
+    """Parallel builds share a cache: a live run's temp folder is never deleted by another."""
+    script = textwrap.dedent(f"""
+        from evoworld_build.stages import run_pipeline
+        from tests.test_stages import PIPE
+        r = run_pipeline(PIPE, config={{"n": 50, "scale": 3}}, root_seed=123456, cache={str(tmp_path)!r})
+        print(r.records[-1].key)
+    """)
+    env = {**os.environ, "PYTHONPATH": os.getcwd()}
+    procs = [subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True, env=env)
+             for _ in range(3)]
+    keys = {p.communicate(timeout=60)[0].strip() for p in procs}
+    assert all(p.returncode == 0 for p in procs)
+    assert len(keys) == 1
+    entries = [p.name for p in (tmp_path / "summarize").iterdir()]
+    assert entries == [keys.pop()]
