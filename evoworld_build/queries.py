@@ -21,6 +21,7 @@ import numpy as np
 import pyarrow as pa
 
 from . import params as manifest_params
+from .errors import GenerationError, describe
 from .memory import HistoryIndex
 from .observation import UNPLACED, ObjectSet, WorldTimeline, receptacle_state_id
 from .replay import SceneIndex
@@ -40,7 +41,6 @@ class TaskParams:
     mechanism_window_s: tuple[float, float]
     protocol_mix: Mapping[str, float]
     vln_share: float
-    max_candidates: int
     start_min_geodesic_m: float
     start_max_visible_fraction: float
     start_tries: int
@@ -216,21 +216,21 @@ class DistanceFields:
         return self._lookup(self._to_goals[slot], xy)
 
 
-def candidate_states(hw: HouseholdWorlds, index: SceneIndex, q: Query, params: TaskParams,
-                     rng: np.random.Generator) -> list[str]:
-    """Legal receptacles of the target (kept ones), as public state ids, true states first-free.
+def candidate_states(hw: HouseholdWorlds, q: Query) -> list[str]:
+    """Every kept legal receptacle of the target, as public state ids, plus ``unknown``.
 
-    The list is identical for the paired worlds; it always holds the true receptacle of
-    each world when the target is placed, and is sorted so its order says nothing.
+    The set depends only on the target (never on where it is), so it is identical across
+    the paired worlds and across every query of the object: a set that always contained
+    the truth plus a varying sample of the rest would reveal the truth by intersection.
+    Sorted, so its order says nothing either.
     """
-    legal = [r for r in hw.object_row(q.object_id)["legal_receptacles"] if r in hw.kept_receptacles]
-    slots = hw.slots
-    truth = {slots["rec"][s] for s in q.true_slots.values() if s != UNPLACED}
-    others = sorted(set(legal) - truth)
-    room = max(params.max_candidates - len(truth), 0)
-    if len(others) > room:
-        others = sorted(rng.choice(others, size=room, replace=False).tolist())
-    states = sorted(receptacle_state_id(hw.root_seed, hw.scene_id, r) for r in truth | set(others))
+    legal = {r for r in hw.object_row(q.object_id)["legal_receptacles"] if r in hw.kept_receptacles}
+    truth = {hw.slots["rec"][s] for s in q.true_slots.values() if s != UNPLACED}
+    if not truth <= legal:  # the generator only places objects on legal receptacles
+        msg = describe("target rests on a receptacle outside its legal set", record=q.object_id,
+                       expected=f"one of {len(legal)} legal receptacles", found=sorted(truth - legal))
+        raise GenerationError(msg)
+    states = sorted(receptacle_state_id(hw.root_seed, hw.scene_id, r) for r in legal)
     return [*states, UNKNOWN]
 
 
@@ -343,7 +343,7 @@ def admit(hw: HouseholdWorlds, index: SceneIndex, queries: list[Query], params: 
             rng = rng_for(q.index)
             q.start_pose, reason = choose_start(index, hw.fields, q, params, rng)
             if not reason:
-                q.candidates = candidate_states(hw, index, q, params, rng)
+                q.candidates = candidate_states(hw, q)
         if reason:
             rejected[reason] += 1
             continue

@@ -185,3 +185,13 @@ def test_splits_share_no_day(built):
     assert not (days["train"] & days["val"]) and not (days["train"] & days["test"])
     assert not (days["val"] & days["test"])
     assert max(days["train"]) <= 79 and min(days["test"]) >= 85
+
+
+def test_candidate_sets_depend_only_on_the_target(built):
+    """A candidate set that always held the truth plus a varying sample would leak it."""
+    scene_out, _, _ = built
+    sets = {}
+    for table in _tables(scene_out, "public", "P").values():
+        for row in table.select(["object_id", "candidate_states"]).to_pylist():
+            sets.setdefault(row["object_id"], set()).add(tuple(row["candidate_states"]))
+    assert sets and all(len(v) == 1 for v in sets.values())
