@@ -104,6 +104,10 @@ class HouseholdWorlds:
     def object_row(self, object_id: str) -> dict[str, Any]:
         return self._rows[object_id]
 
+    def candidate_receptacles(self, object_id: str) -> list[str]:
+        """The object's legal receptacles that the replay kept (sorted): its candidate states."""
+        return sorted(r for r in self._rows[object_id]["legal_receptacles"] if r in self.kept_receptacles)
+
 
 @dataclass
 class Query:
@@ -190,6 +194,7 @@ class DistanceFields:
         self.index, self.slots, self.goals = index, slots, goals
         self._to_slot: dict[int, np.ndarray] = {}
         self._to_goals: dict[int, np.ndarray] = {}
+        self._to_receptacle: dict[str, np.ndarray] = {}
 
     def _lookup(self, field: np.ndarray, xy: np.ndarray) -> np.ndarray:
         xy = np.atleast_2d(xy)
@@ -206,6 +211,14 @@ class DistanceFields:
         if slot not in self._to_slot:
             self._to_slot[slot] = self.index.distance_field(self.slots["xyz"][slot:slot + 1, :2])
         return self._lookup(self._to_slot[slot], xy)
+
+    def to_receptacle(self, receptacle_id: str, xy: np.ndarray) -> np.ndarray:
+        """(m,) geodesic metres to the nearest inspection viewpoint of a receptacle (public)."""
+        if receptacle_id not in self._to_receptacle:
+            v = self.index.viewpoints_for(receptacle_id)[["x", "y"]].to_numpy(dtype=np.float64)
+            self._to_receptacle[receptacle_id] = (self.index.distance_field(v) if len(v)
+                                                  else np.full(self.index.nav.shape, np.inf))
+        return self._lookup(self._to_receptacle[receptacle_id], xy)
 
     def to_goal(self, slot: int, xy: np.ndarray) -> np.ndarray:
         """(m,) geodesic metres from each point to the nearest success viewpoint of the slot."""
@@ -224,7 +237,7 @@ def candidate_states(hw: HouseholdWorlds, q: Query) -> list[str]:
     the truth plus a varying sample of the rest would reveal the truth by intersection.
     Sorted, so its order says nothing either.
     """
-    legal = {r for r in hw.object_row(q.object_id)["legal_receptacles"] if r in hw.kept_receptacles}
+    legal = set(hw.candidate_receptacles(q.object_id))
     truth = {hw.slots["rec"][s] for s in q.true_slots.values() if s != UNPLACED}
     if not truth <= legal:  # the generator only places objects on legal receptacles
         msg = describe("target rests on a receptacle outside its legal set", record=q.object_id,
@@ -249,6 +262,17 @@ class GoalViewpoints:
     def of(self, slot_id: str) -> np.ndarray:
         """(n, 5) x, y, z, yaw, pitch of the slot's success viewpoints (n may be 0)."""
         return self.poses.get(slot_id, np.zeros((0, 5)))
+
+
+def path_budget_m(hw: HouseholdWorlds, q: Query, params: TaskParams) -> float:
+    """Path budget from public inputs only: the farthest candidate's viewpoints from the start.
+
+    A budget computed from the oracle path would tell (budget - slack) / factor = the
+    distance to the true state; this one depends on the map, the start and the candidates.
+    """
+    start = np.asarray(q.start_pose[:2])
+    far = max(float(hw.fields.to_receptacle(r, start)[0]) for r in hw.candidate_receptacles(q.object_id))
+    return params.path_budget_factor * far + params.path_budget_slack_m
 
 
 def oracle_path_m(fields: DistanceFields, start_xy: np.ndarray, slot: int) -> float:

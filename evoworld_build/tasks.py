@@ -33,6 +33,7 @@ from .queries import (
     TaskParams,
     dynamic_oracle_m,
     oracle_path_m,
+    path_budget_m,
 )
 from .replay import SceneIndex
 
@@ -197,11 +198,10 @@ def build_episodes(hw: HouseholdWorlds, index: SceneIndex, queries: list[Query],
             dynamic = {v: _dynamic_oracle(hw, q, v, start, params) for v in VARIANTS}
         n_insp = min(len(q.candidates) - 1, params.max_inspections)
         query_id = seeding.opaque_id(secret, hw.scene_id, hw.household_id, "query", q.index, prefix="q_")
+        path_budget = path_budget_m(hw, q, params)
+        time_budget = path_budget / params.agent_speed_m_s + n_insp * params.inspection_time_s
         for family in families:
             paths = dynamic if family == "N4" else oracle
-            finite = [p for p in paths.values() if np.isfinite(p)] or list(oracle.values())
-            path_budget = params.path_budget_factor * max(finite) + params.path_budget_slack_m
-            time_budget = path_budget / params.agent_speed_m_s + n_insp * params.inspection_time_s
             group = seeding.opaque_id(secret, hw.scene_id, hw.household_id, "group", q.index, family,
                                       prefix="pg_")
             for v in VARIANTS:

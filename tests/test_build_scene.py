@@ -163,6 +163,7 @@ def test_every_retained_episode_satisfies_the_validity_rules(built):
         v, t = ans["world_variant"], ep["query_time"]
         assert seen[v].get(ep["object_id"], np.inf) <= t  # (i) a positive before the query
         assert ans["current_state"] in ep["candidate_states"]  # (ii) the state is known ...
+        assert ans["oracle_path_m"] <= ep["budget_path_m"]  # the budget permits a search
         x, y, z = ans["target_pose"][:3]
         slot = index.slots[(abs(index.slots.x - x) < 1e-9) & (abs(index.slots.y - y) < 1e-9)]
         assert len(slot) == 1  # ... and on a collision-free slot
