@@ -24,6 +24,7 @@ SUBCOMMANDS: tuple[tuple[str, str], ...] = (
     ("evoworld_build.cli_sources", "sources_group"),
     ("evoworld_build.cli_patrol", "patrol_group"),
     ("evoworld_build.cli_world", "world_group"),
+    ("evoworld_build.cli_evaluate", "evaluate"),
 
 )
 

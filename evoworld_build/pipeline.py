@@ -142,13 +142,15 @@ def episodes_stage(ctx: StageContext) -> dict[str, int]:
     eps = tasks.build_episodes(hw, index, kept, tp, k=bench["history_capacity_k"],
                                success_radius_m=bench["success_radius_m"],
                                schema_version=schemas.schema_version("episode_public"))
+    rejected.update(eps.rejected)
     chash = config_hash(ctx.config)
     _write_shards(ctx.out, eps, root_seed=ctx.root_seed, config_hash=chash)
     parquet_io.atomic_write_json(ctx.out / "episodes_report.json", {
-        "queries_sampled": len(sampled), "groups_kept": len(kept),
+        "queries_sampled": len(sampled), "groups_kept": len(kept) - sum(eps.rejected.values()),
         "rejections": dict(sorted(rejected.items())),
         "episodes": {f"{fam}/{split}": n for (fam, split), n in sorted(eps.counts.items())}})
-    return {"queries": len(sampled), "groups": len(kept), "rejected": sum(rejected.values()),
+    return {"queries": len(sampled), "groups": len(kept) - sum(eps.rejected.values()),
+            "rejected": sum(rejected.values()),
             "episodes": eps.public.num_rows}
 
 

@@ -49,7 +49,6 @@ class TaskParams:
     max_inspections: int
     agent_speed_m_s: float
     inspection_time_s: float
-    n4_window_s: float
 
     @classmethod
     def from_manifest(cls, overrides: Mapping[str, Any] | None = None) -> TaskParams:
@@ -278,29 +277,6 @@ def path_budget_m(hw: HouseholdWorlds, q: Query, params: TaskParams) -> float:
 def oracle_path_m(fields: DistanceFields, start_xy: np.ndarray, slot: int) -> float:
     """Shortest geodesic from the start to any success viewpoint of the slot (inf if none)."""
     return float(fields.to_goal(slot, start_xy)[0])
-
-
-def dynamic_oracle_m(fields: DistanceFields, start_xy: np.ndarray, query_time: float, slot_at_query: int,
-                     schedule: list[tuple[float, int]], window_s: float, speed_m_s: float) -> float:
-    """Shortest time-feasible path for N4: reach a goal viewpoint while the target is there.
-
-    The target sits in ``slot_at_query`` from the query, then in each scheduled slot from
-    its time (``UNPLACED`` while carried) until the next change or the end of the window.
-    A segment is feasible when the agent, leaving at the query time at ``speed_m_s``,
-    reaches one of that slot's success viewpoints before the target leaves it (arriving
-    early and waiting is allowed). Returns the shortest feasible path (inf if none).
-    """
-    starts = [query_time, *(t for t, _ in schedule)]
-    slots = [slot_at_query, *(s for _, s in schedule)]
-    ends = [*starts[1:], query_time + window_s]
-    best = np.inf
-    for slot, end in zip(slots, ends, strict=True):
-        if slot == UNPLACED:
-            continue
-        length = float(fields.to_goal(slot, start_xy)[0])
-        if query_time + length / speed_m_s < end:
-            best = min(best, length)
-    return float(best)
 
 
 def _may_see(index: SceneIndex, slots: dict[str, np.ndarray], pose: np.ndarray, slot: int) -> bool:

@@ -24,14 +24,14 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from . import memory, schemas, seeding, splits
-from .observation import UNPLACED, receptacle_state_id
+from .metrics import first_invalidating
+from .observation import receptacle_state_id
 from .queries import (
     DAY,
     VARIANTS,
     HouseholdWorlds,
     Query,
     TaskParams,
-    dynamic_oracle_m,
     oracle_path_m,
     path_budget_m,
 )
@@ -47,6 +47,7 @@ class EpisodeSet:
     private: pa.Table
     counts: Counter
     history_rows: pa.Table  # public observation rows referenced by the episodes
+    rejected: Counter  # query groups dropped while cutting episodes, by reason
 
 
 def room_of(region_id: str | None) -> str:
@@ -112,17 +113,24 @@ def n4_rows(events: pa.Table, object_id: str, t: float, window: float) -> list[d
             for r in sel.select(["t", "to_state", "slot_id"]).to_pylist()]
 
 
-def n4_schedule(events: pa.Table, object_id: str, t: float, window: float) -> str:
-    """JSON list of the target's hidden transitions in (t, t + window] (the N4 schedule)."""
-    return json.dumps(n4_rows(events, object_id, t, window), sort_keys=True)
+def dynamic_oracle(hw: HouseholdWorlds, index: SceneIndex, q: Query, v: str, start: np.ndarray,
+                   schedule: list[dict], path_budget: float, time_budget: float,
+                   params: TaskParams) -> float:
+    """N4's time-feasible oracle path, by the evaluator's own definition (one implementation)."""
+    from .metrics import ScheduledState, dynamic_oracle_path
 
+    slot_id = hw.slots["id"][q.true_slots[v]]
+    intervals = [ScheduledState(0.0, None, hw.goals.of(slot_id))]
+    intervals += [ScheduledState(float(r["time_s"]), r["to_state"],
+                                 hw.goals.of(r["slot_id"]) if r["slot_id"] else np.zeros((0, 5)))
+                  for r in schedule]
 
-def _dynamic_oracle(hw: HouseholdWorlds, q: Query, v: str, start: np.ndarray, params: TaskParams) -> float:
-    rows = n4_rows(hw.worlds[v], q.object_id, q.query_time, params.n4_window_s)
-    schedule = [(q.query_time + r["time_s"], hw.slot_index[r["slot_id"]] if r["slot_id"] else UNPLACED)
-                for r in rows]
-    return dynamic_oracle_m(hw.fields, start, q.query_time, q.true_slots[v], schedule,
-                            params.n4_window_s, params.agent_speed_m_s)
+    def distance(vps: np.ndarray) -> float:
+        return float(index.nav.geodesic_many(start, vps[:, :2]).min())
+
+    return dynamic_oracle_path(intervals, distance, speed_m_s=params.agent_speed_m_s,
+                               inspection_s=params.inspection_time_s, budget_path_m=path_budget,
+                               budget_time_s=time_budget)
 
 
 # -- EQA ---------------------------------------------------------------------------------
@@ -183,6 +191,7 @@ def build_episodes(hw: HouseholdWorlds, index: SceneIndex, queries: list[Query],
     event_times = {v: _event_times(hw.worlds[v]) for v in VARIANTS}
     pub_rows, priv_rows, history_ids = [], [], set()
     counts: Counter = Counter()
+    rejected: Counter = Counter()
     for q, proto in zip(queries, protos, strict=True):
         split = q.split
         qrng = seeding.rng(hw.root_seed, "tasks", hw.scene_id, hw.household_id, "query", q.index)
@@ -194,12 +203,21 @@ def build_episodes(hw: HouseholdWorlds, index: SceneIndex, queries: list[Query],
         eqa_room = _eqa_room(info, q, qrng)
         start = np.array(q.start_pose[:2])
         oracle = {v: oracle_path_m(hw.fields, start, q.true_slots[v]) for v in VARIANTS}
-        if proto == "N4":
-            dynamic = {v: _dynamic_oracle(hw, q, v, start, params) for v in VARIANTS}
         n_insp = min(len(q.candidates) - 1, params.max_inspections)
         query_id = seeding.opaque_id(secret, hw.scene_id, hw.household_id, "query", q.index, prefix="q_")
-        path_budget = path_budget_m(hw, q, params)
-        time_budget = path_budget / params.agent_speed_m_s + n_insp * params.inspection_time_s
+        # Rounded once, so the schedule and oracle use exactly the published budgets.
+        path_budget = round(path_budget_m(hw, q, params), 3)
+        time_budget = round(path_budget / params.agent_speed_m_s + n_insp * params.inspection_time_s, 3)
+        if proto == "N4":
+            # The world clock runs in N4. The common post-query window is [t_q, t_q + time
+            # budget] (paper B.5); the hidden transitions inside it are the schedule, and the
+            # dynamic subset is the episodes with a change of target state in it.
+            sched = {v: n4_rows(hw.worlds[v], q.object_id, q.query_time, time_budget) for v in VARIANTS}
+            dynamic = {v: dynamic_oracle(hw, index, q, v, start, sched[v], path_budget, time_budget, params)
+                       for v in VARIANTS}
+            if not all(np.isfinite(d) for d in dynamic.values()):
+                rejected["n4_no_feasible_oracle"] += 1
+                continue
         for family in families:
             paths = dynamic if family == "N4" else oracle
             group = seeding.opaque_id(secret, hw.scene_id, hw.household_id, "group", q.index, family,
@@ -220,13 +238,12 @@ def build_episodes(hw: HouseholdWorlds, index: SceneIndex, queries: list[Query],
                     "target_description": f"the {q.category.replace('_', ' ')}",
                     "query_time": q.query_time, "start_pose": list(q.start_pose),
                     "candidate_states": q.candidates, "history_evidence_ids": ev_ids,
-                    "budget_path_m": round(path_budget, 3), "budget_inspections": n_insp,
-                    "budget_time_s": round(time_budget, 3), "success_radius_m": success_radius_m,
+                    "budget_path_m": path_budget, "budget_inspections": n_insp,
+                    "budget_time_s": time_budget, "success_radius_m": success_radius_m,
                     "language_goal": _vln_goal(q, hw.object_row(q.object_id)["home_region"]) if family == "VLN" else None,
                     "question": eqa_question(eqa_kind, q, other, eqa_room) if family == "EQA" else None,
                     "answer_type": eqa_kind if family == "EQA" else None,
                 })
-                events = hw.worlds[v]
                 priv_rows.append({
                     "episode_id": eid,
                     "world_id": hw.world_ids[v],
@@ -238,16 +255,15 @@ def build_episodes(hw: HouseholdWorlds, index: SceneIndex, queries: list[Query],
                     "oracle_path_m": round(paths[v], 3) if np.isfinite(paths[v]) else None,
                     "mobility": hw.object_row(q.object_id)["mobility"],
                     "query_activity": None,
-                    "n4_schedule": n4_schedule(events, q.object_id, q.query_time, params.n4_window_s)
-                    if family == "N4" else None,
-                    "dynamic_member": bool(n4_rows(events, q.object_id, q.query_time, params.n4_window_s))
+                    "n4_schedule": json.dumps(sched[v], sort_keys=True) if family == "N4" else None,
+                    "dynamic_member": first_invalidating(sched[v], true_state) is not None
                     if family == "N4" else None,
                     "eqa_answer": eqa_answer(eqa_kind, hist, q, other, eqa_room, info) if family == "EQA" else None,
                 })
                 counts[(family, split)] += 1
     public = schemas.table_from_rows("episode_public", pub_rows)
     private = schemas.table_from_rows("episode_private", priv_rows)
-    return EpisodeSet(public, private, counts, _history_table(hw, history_ids))
+    return EpisodeSet(public, private, counts, _history_table(hw, history_ids), rejected)
 
 
 _NO_EVENTS = np.zeros(0)

@@ -79,13 +79,12 @@ def test_eqa_answers_use_only_the_past():
     assert "mug" in tasks.eqa_question("location", q, other, "kitchen")
 
 
-def test_n4_schedule_lists_only_the_window():
+def test_n4_rows_list_only_the_window():
     ev = schemas.table_from_rows("world_event", [
         {"world_id": "w", "variant": "routine", "event_index": i, "t": t, "day": 0, "object_id": "mug",
          "category": "mug", "from_state": "a", "to_state": "b", "cause": "activity", "mobility": "routine",
          "slot_id": f"slot{i}"} for i, t in enumerate([50.0, 150.0, 5000.0])])
-    sched = tasks.n4_schedule(ev, "mug", 100.0, 1800.0)
-    assert sched == '[{"slot_id": "slot1", "time_s": 50.0, "to_state": "b"}]'
+    assert tasks.n4_rows(ev, "mug", 100.0, 1800.0) == [{"slot_id": "slot1", "time_s": 50.0, "to_state": "b"}]
 
 
 def _hw(heldout: bool, times_h: list[float], moves: list[float]):
@@ -113,24 +112,3 @@ def test_held_out_homes_are_test_only():
     hw, qs = _hw(True, [3 * 24, 50 * 24, 88 * 24], [])
     kept, rejected = tasks.assign_splits(hw, qs)
     assert {q.split for q in kept} == {"test"} and not rejected
-
-
-class _Fields:
-    """Distance to the goals of slot k is 10 * k metres, from anywhere."""
-
-    def to_goal(self, slot, xy):
-        return np.array([10.0 * slot])
-
-
-def test_dynamic_oracle_takes_the_first_reachable_state():
-    from evoworld_build.observation import UNPLACED
-
-    f, speed = _Fields(), 1.0
-    # At the query the target is in slot 3 (30 m away) but moves at +20 s to slot 1 (10 m).
-    assert queries.dynamic_oracle_m(f, None, 0.0, 3, [(20.0, 1)], 600.0, speed) == 10.0
-    # It moves away from slot 1 at +5 s: slot 1 cannot be reached in time, slot 3 can.
-    assert queries.dynamic_oracle_m(f, None, 0.0, 1, [(5.0, 3)], 600.0, speed) == 30.0
-    # Carried for the rest of the window after +5 s, and slot 2 (20 m) not reached by then.
-    assert queries.dynamic_oracle_m(f, None, 0.0, 2, [(5.0, UNPLACED)], 600.0, speed) == float("inf")
-    # No schedule: the fixed oracle.
-    assert queries.dynamic_oracle_m(f, None, 0.0, 2, [], 600.0, speed) == 20.0
