@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import atexit
+import functools
+import shutil
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -35,3 +39,15 @@ def _isolated_cache(tmp_path_factory, monkeypatch):
     monkeypatch.setenv("EVOWORLD_CACHE", str(base / "cache"))
     monkeypatch.setenv("EVOWORLD_OUT", str(base / "out"))
     monkeypatch.setenv("TQDM_DISABLE", "1")
+
+
+@functools.cache
+def shared_stage_cache() -> Path:
+    """One stage cache for every test build of the session.
+
+    Stages that do not depend on the root seed (scene, scene_index, priors) are then built
+    once per session instead of once per test module. Removed when the session ends.
+    """
+    path = Path(tempfile.mkdtemp(prefix="evoworld-test-cache-"))
+    atexit.register(shutil.rmtree, path, ignore_errors=True)
+    return path

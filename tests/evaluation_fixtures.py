@@ -6,21 +6,25 @@ The build (``evoworld build-scene <default> --queries-per-day 2``) runs once per
 
 from __future__ import annotations
 
+import atexit
 import functools
+import shutil
 import tempfile
 from pathlib import Path
 
 from click.testing import CliRunner
 
 from evoworld_build import catalog, cli
+from tests.conftest import shared_stage_cache
 
 
 @functools.cache
 def built_scene() -> Path:
     """``OUT/<scene>`` of a fresh quick build (in a temporary folder kept for the session)."""
     base = Path(tempfile.mkdtemp(prefix="evoworld-eval-build-"))
+    atexit.register(shutil.rmtree, base, ignore_errors=True)
     scene = catalog.default_scene_id()
-    args = ["build-scene", scene, "--out", str(base / "out"), "--cache", str(base / "cache"),
+    args = ["build-scene", scene, "--out", str(base / "out"), "--cache", str(shared_stage_cache()),
             "--queries-per-day", "2"]
     result = CliRunner().invoke(cli.main, args)
     assert result.exit_code == 0, result.output

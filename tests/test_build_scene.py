@@ -14,14 +14,16 @@ from click.testing import CliRunner
 
 from audits import seed_leak
 from evoworld_build import catalog, cli, params, schemas
+from tests.conftest import shared_stage_cache
 
 STAGES = ["scene", "scene_index", "priors", "worlds", "patrol", "episodes"]
 QUICK = ["--queries-per-day", "2"]
 
 
-def _build(base: Path, *extra: str):
+def _build(base: Path, *extra: str, cache: Path | None = None):
     scene = catalog.default_scene_id()
-    args = ["build-scene", scene, "--out", str(base / "out"), "--cache", str(base / "cache"), *QUICK, *extra]
+    cache = cache or shared_stage_cache()
+    args = ["build-scene", scene, "--out", str(base / "out"), "--cache", str(cache), *QUICK, *extra]
     result = CliRunner().invoke(cli.main, args)
     assert result.exit_code == 0, result.output
     return base / "out" / scene, result
@@ -128,8 +130,8 @@ def test_missing_scene_lists_the_scenes():
 
 @pytest.mark.slow
 def test_two_builds_with_the_same_seed_are_byte_identical(tmp_path):
-    a, _ = _build(tmp_path / "a")
-    b, _ = _build(tmp_path / "b")
+    a, _ = _build(tmp_path / "a", cache=tmp_path / "cache-a")
+    b, _ = _build(tmp_path / "b", cache=tmp_path / "cache-b")
 
     def digests(root: Path) -> dict[str, str]:
         return {p.relative_to(root).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
