@@ -13,6 +13,7 @@ EVOWORLD := $(VENV)/bin/evoworld
 STAMP := $(VENV)/.setup-stamp
 SCENE ?=
 VERSION ?=
+SEED_FILE ?=
 OUT ?= build
 PYTEST_ARGS ?=
 
@@ -21,13 +22,13 @@ PYTEST_ARGS ?=
 help: ## Show this help
 	@grep -E '^[a-zA-Z_-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  %-14s %s\n", $$1, $$2}'
 
-setup: $(STAMP) ## Create .venv, install libusb-1.0-0 (for open3d) if missing, install the package with test extras
+setup: $(STAMP) ## Create .venv, install libusb-1.0-0 (for open3d) if missing, install the package with test and release extras
 
 $(STAMP): pyproject.toml
 	@bash scripts/ensure-system-deps.sh
 	@[ -x $(PY) ] || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e '.[test]'
+	$(PY) -m pip install --quiet -e '.[test,release]'
 	@touch $(STAMP)
 
 test: setup ## Run the test suite (fast tests; `make test-slow` for the heavy ones)
@@ -47,9 +48,10 @@ check-scene:
 build-scene: check-scene setup ## Build one scene end to end: make build-scene SCENE=<id> [OUT=build]
 	$(EVOWORLD) build-scene $(SCENE) --out $(OUT)
 
-release: setup ## Build and publish a versioned release: make release VERSION=x.y.z
+release: setup ## Build, audit and publish a release: make release VERSION=x.y.z SEED_FILE=secret.txt
 	@[ -n "$(VERSION)" ] || { echo "make release needs VERSION=x.y.z" >&2; exit 2; }
-	$(EVOWORLD) release --version $(VERSION) --out $(OUT)
+	@[ -n "$(SEED_FILE)" ] || { echo "make release needs SEED_FILE=<file holding the secret root seed>" >&2; exit 2; }
+	$(EVOWORLD) release --version $(VERSION) --out $(OUT) --seed-file $(SEED_FILE)
 
 clean: ## Remove build outputs and caches (keeps .venv)
 	rm -rf $(OUT) .cache .pytest_cache .ruff_cache

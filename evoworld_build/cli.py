@@ -25,6 +25,9 @@ SUBCOMMANDS: tuple[tuple[str, str], ...] = (
     ("evoworld_build.cli_patrol", "patrol_group"),
     ("evoworld_build.cli_world", "world_group"),
     ("evoworld_build.cli_evaluate", "evaluate"),
+    ("evoworld_build.cli_release", "audit_command"),
+    ("evoworld_build.cli_release", "release_group"),
+    ("evoworld_build.cli_release", "review_group"),
 
 )
 

@@ -44,6 +44,7 @@ class TaskParams:
     start_min_geodesic_m: float
     start_max_visible_fraction: float
     start_tries: int
+    success_radius_m: float  # from manifests/build/default.json (the paper's 1 m)
     path_budget_factor: float
     path_budget_slack_m: float
     max_inspections: int
@@ -53,6 +54,7 @@ class TaskParams:
     @classmethod
     def from_manifest(cls, overrides: Mapping[str, Any] | None = None) -> TaskParams:
         vals = {**manifest_params.values("tasks/tasks"), **(overrides or {})}
+        vals.setdefault("success_radius_m", manifest_params.value("build/default", "success_radius_m"))
         vals["natural_hours"] = tuple(vals["natural_hours"])
         vals["mechanism_window_s"] = tuple(vals["mechanism_window_s"])
         return cls(**vals)
@@ -275,8 +277,15 @@ def path_budget_m(hw: HouseholdWorlds, q: Query, params: TaskParams) -> float:
 
 
 def oracle_path_m(fields: DistanceFields, start_xy: np.ndarray, slot: int) -> float:
-    """Shortest geodesic from the start to any success viewpoint of the slot (inf if none)."""
-    return float(fields.to_goal(slot, start_xy)[0])
+    """Shortest geodesic from the start to any success viewpoint of the slot (inf if none).
+
+    Exact (``geodesic_many``), not the grid-field lookup, which is short by up to half a
+    cell diagonal because it snaps the goal end to its cell centre.
+    """
+    v = fields.goals.of(fields.slots["id"][slot])
+    if len(v) == 0:
+        return float("inf")
+    return float(fields.index.nav.geodesic_many(start_xy, v[:, :2]).min())
 
 
 def _may_see(index: SceneIndex, slots: dict[str, np.ndarray], pose: np.ndarray, slot: int) -> bool:
@@ -306,8 +315,11 @@ def choose_start(index: SceneIndex, fields: DistanceFields, q: Query, params: Ta
         hidden = all(not _may_see(index, slots, pose, s)
                      or index.object_visible_fraction(pose, slots["id"][s]) <= params.start_max_visible_fraction
                      for s in placed)
-        # The field lookup is exact up to one cell; confirm the distance rule exactly.
-        exact = all(index.geodesic(xy[k], slots["xyz"][s, :2]) >= params.start_min_geodesic_m for s in placed)
+        # The field lookup is exact up to one cell; confirm the distance rules exactly. The
+        # start must also lie outside the success radius of every goal viewpoint, or the
+        # episode would be solved at its start.
+        exact = all(index.geodesic(xy[k], slots["xyz"][s, :2]) >= params.start_min_geodesic_m
+                    and oracle_path_m(fields, xy[k], s) > params.success_radius_m for s in placed)
         if hidden and exact:
             return (float(xy[k, 0]), float(xy[k, 1]), float(z - cam_h), float(yaws[k])), ""
     return None, "no_valid_start"

@@ -175,6 +175,11 @@ def test_every_retained_episode_satisfies_the_validity_rules(built):
         assert index.geodesic(np.array([sx, sy]), np.array([x, y])) >= 3.0  # >= 3 m away,
         cam = np.array([sx, sy, sz + index.params.camera_height_m, yaw, 0.0])
         assert index.object_visible_fraction(cam, slot.slot_id.iloc[0]) <= 0.02  # not revealing it
+        vps = np.asarray(ans["valid_viewpoints"]).reshape(-1, 5)
+        nearest = index.nav.geodesic_many(np.array([sx, sy]), vps[:, :2]).min()
+        assert nearest > ep["success_radius_m"]  # not solved at its start
+        if ep["task_type"] != "N4":
+            assert abs(ans["oracle_path_m"] - nearest) < 1e-3  # the oracle is the exact geodesic
         # (v) is test_histories_end_at_the_query
 
 
@@ -198,3 +203,16 @@ def test_candidate_sets_depend_only_on_the_target(built):
         for row in table.select(["object_id", "candidate_states"]).to_pylist():
             sets.setdefault(row["object_id"], set()).add(tuple(row["candidate_states"]))
     assert sets and all(len(v) == 1 for v in sets.values())
+
+
+def test_the_build_passes_every_blocking_audit(built):
+    """The validity and leakage audits (issue 7) over the quick build of the default house."""
+    from audits import inputs, runner
+
+    scene_out, _, _ = built
+    checks = [c.name for c in runner.ALL_CHECKS
+              # The dev seed is public by design, so ids of a dev build are recomputable;
+              # releases refuse public seeds (tests/test_release.py audits a secret-seed one).
+              if c.name != "ids_not_public_derivable"]
+    report = runner.run(inputs.load(scene_out, params.value("build/default", "dev_root_seed")), checks)
+    assert report.passed, runner.format_table(report)

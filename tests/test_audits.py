@@ -1,0 +1,169 @@
+"""Audits: the checks run on a real release of the default house; planted leaks are named."""
+
+from __future__ import annotations
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+from click.testing import CliRunner
+
+from audits import inputs, leakage, runner, statistics, validity
+from audits.results import FAMILIES
+from evoworld_build import seeding
+from tests import release_fixture as rf
+
+
+@pytest.fixture(scope="session")
+def built(tmp_path_factory):
+    return rf.session_release(tmp_path_factory)
+
+
+def _audit(pub, priv, names=None):
+    return runner.run(inputs.load_release(pub, priv, rf.TEST_SEED), names)
+
+
+# -- fast ----------------------------------------------------------------------------------
+
+
+def test_check_registry_is_complete_and_unique():
+    names = [c.name for c in runner.ALL_CHECKS] + [c.name for c in leakage.RELEASE_ONLY]
+    assert len(names) == len(set(names))
+    assert {c.family for c in runner.ALL_CHECKS} == set(FAMILIES)
+    for required in ("future_timestamps", "private_columns", "answer_correlation", "cross_split_duplicates",
+                     "paired_variants_consistent", "placement_collision_free", "ids_not_public_derivable",
+                     "patrol_independent_of_hidden_state", "seed_in_public_files", "not_solved_at_start"):
+        assert required in names
+
+
+def test_adversarial_predictor_flags_a_leak_and_stays_at_chance_otherwise():
+    g = seeding.rng(5, "test")
+    y = g.choice(np.array(["static", "routine", "random"], dtype=object), 900)
+    fold = g.integers(0, 2, 900)
+    leaky = np.array([{"static": 0, "routine": 1, "random": 2}[v] for v in y])
+    noise = g.integers(0, 4, 900)
+    assert leakage._heldout_gain(leaky, y, fold) > 0.6
+    assert abs(leakage._heldout_gain(noise, y, fold)) < 0.05
+
+
+def test_strata_bins():
+    assert statistics._bin(0.5, [1, 6, 24], "h") == "0-1h"
+    assert statistics._bin(7.0, [1, 6, 24], "h") == "6-24h"
+    assert statistics._bin(30.0, [1, 6, 24], "h") == ">=24h"
+    assert statistics._bin(float("inf"), [1, 6, 24], "h") == "none"
+
+
+def test_unknown_check_is_refused(tmp_path):
+    from evoworld_build.errors import AuditError
+
+    inp = inputs.AuditInputs(tmp_path, "build", 1, *([None] * 3), [], {})
+    with pytest.raises(AuditError, match="unknown audit check"):
+        runner.checks_for(inp, ["no_such_check"])
+
+
+# -- on the real release (slow) ------------------------------------------------------------
+
+
+@pytest.mark.slow
+def test_clean_release_passes_and_manifest_covers_every_episode(built):
+    pub, priv = built
+    report = _audit(pub, priv, [c.name for c in runner.ALL_CHECKS] + ["canary_in_every_file"])
+    assert report.passed, runner.format_table(report)
+    episodes = set(inputs.load_release(pub, priv, rf.TEST_SEED).episode_ids)
+    checks = {s.check for s in report.summary}
+    covered = {(r["episode_id"], r["check"]) for r in report.rows if r["episode_id"]}
+    assert covered == {(e, c) for e in episodes for c in checks}
+    table = report.table()
+    assert set(table.column_names) >= {"episode_id", "family", "check", "passed"}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("check", sorted(rf.PLANTS))
+def test_planted_leak_is_named(built, tmp_path, check):
+    pub, priv = rf.copy_release(*built, tmp_path)
+    clean = _audit(pub, priv, [check])
+    assert clean.passed, runner.format_table(clean)
+    planted = rf.PLANTS[check](pub, priv)
+    report = _audit(pub, priv, [check])
+    assert check in report.failures_named(), runner.format_table(report)
+    assert not report.passed
+    failed = [r for r in report.rows if not r["passed"]]
+    if isinstance(planted, str):  # the planted episode, file or group is named in the details
+        assert any(planted in (r["episode_id"] or "") or planted in (r["detail"] or "") for r in failed)
+
+
+@pytest.mark.slow
+def test_full_audit_names_all_six_planted_leaks(built, tmp_path):
+    pub, priv = rf.copy_release(*built, tmp_path)
+    for plant in rf.PLANTS.values():
+        plant(pub, priv)
+    report = _audit(pub, priv)
+    assert not report.passed
+    assert set(rf.PLANTS) <= report.failures_named(), runner.format_table(report)
+    # Non-leaky checks still pass: the audit names what was planted, not everything.
+    assert "ids_not_public_derivable" not in report.failures_named()
+    assert "seed_in_public_files" not in report.failures_named()
+
+
+@pytest.mark.slow
+def test_cli_audit_exit_code_and_manifest(built, tmp_path):
+    from evoworld_build.cli_release import audit_command
+
+    pub, priv = rf.copy_release(*built, tmp_path)
+    seed = tmp_path / "seed.txt"
+    seed.write_text(str(rf.TEST_SEED))
+    ok = CliRunner().invoke(audit_command, [str(pub), "--seed-file", str(seed), "--check", "leakage",
+                                            "--out", str(tmp_path / "a1")])
+    assert ok.exit_code == 0, ok.output
+    assert "future_timestamps" in ok.output
+    assert pq.read_table(tmp_path / "a1" / "audit_manifest.parquet").num_rows > 0
+    rf.plant_future_timestamp(pub, priv)
+    bad = CliRunner().invoke(audit_command, [str(pub), "--seed-file", str(seed), "--check", "future_timestamps",
+                                             "--out", str(tmp_path / "a2")])
+    assert bad.exit_code != 0
+    assert "future_timestamps" in bad.output
+
+
+@pytest.mark.slow
+def test_wrong_seed_is_refused(built):
+    from evoworld_build.errors import AuditError
+
+    pub, priv = built
+    with pytest.raises(AuditError, match="seed commitment"):
+        runner.run(inputs.load_release(pub, priv, rf.TEST_SEED + 1), ["future_timestamps"])
+
+
+@pytest.mark.slow
+def test_validity_rederives_answers_from_private_products(built):
+    """Sanity of the validity machinery on the real release: replayed true states match."""
+    pub, priv = built
+    inp = inputs.load_release(pub, priv, rf.TEST_SEED)
+    slots = validity.true_slots(inp)
+    assert (slots >= 0).all()
+    rows = validity.target_episode_correspondence(inp)
+    assert all(r["passed"] for r in rows)
+
+
+@pytest.mark.slow
+def test_review_packet_and_filled_log(built, tmp_path):
+    from audits import review
+    from evoworld_build.errors import AuditError
+
+    pub, priv = built
+    inp = inputs.load_release(pub, priv, rf.TEST_SEED)
+    log = review.write_packet(inp, 8, tmp_path / "rev")
+    items = sorted((tmp_path / "rev" / "items").iterdir())
+    assert len(items) == 8
+    assert all((i / "sheet.md").is_file() and (i / "map.png").stat().st_size > 1000 for i in items)
+    j = inp.joined
+    picked = j.loc[review.sample(inp, 8)]
+    assert picked.task_type.nunique() > 1 and picked.world_variant.nunique() == 3  # stratified
+    lines = log.read_text().splitlines()
+    filled = [lines[0]] + [ln[:-2] + ("reject,ann,wrong room" if k == 0 else "accept,ann,ok") + ""
+                           for k, ln in enumerate(lines[1:])]
+    log.write_text("\n".join(filled) + "\n")
+    rows = review.review_rows([log])
+    assert rows[0]["passed"] is False and "reject=1" in rows[0]["detail"]
+    bad = tmp_path / "bad.csv"
+    bad.write_text(lines[0] + "\n" + lines[1][:-2] + "maybe,ann,x\n")
+    with pytest.raises(AuditError, match="unknown review decision"):
+        review.read_review_log(bad)

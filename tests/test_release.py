@@ -1,0 +1,180 @@
+"""Release folder: Hugging Face layout, card, Croissant, checksums, canary, private bundle apart."""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+
+import pyarrow.parquet as pq
+import pytest
+
+from evoworld_build import params, release, schemas
+from evoworld_build.errors import UsageError
+from tests import release_fixture as rf
+
+
+@pytest.fixture(scope="session")
+def built(tmp_path_factory):
+    return rf.session_release(tmp_path_factory)
+
+
+# -- fast ----------------------------------------------------------------------------------
+
+
+def test_version_must_be_semantic():
+    release.check_version("1.2.3")
+    for bad in ("1.2", "v1.2.3", "01.2.3", "1.2.3-rc1"):
+        with pytest.raises(UsageError):
+            release.check_version(bad)
+
+
+def test_release_refuses_a_public_seed(tmp_path):
+    with pytest.raises(UsageError, match="public seed"):
+        release.make_release("0.1.0", tmp_path, [], root_seed=int(params.value("build/default", "dev_root_seed")))
+
+
+def test_citations_cover_every_adapter():
+    cites = release.citations()
+    assert set(cites) == {"aras", "casas", "hd_epic", "homer", "opportunity", "parahome"}
+    assert all(len(t) > 40 for t in cites.values())
+
+
+def test_shard_names_follow_hf_layout():
+    assert release.shard_name("train", 0, 1) == "train-00000-of-00001.parquet"
+    assert release.shard_name("test", 2, 10) == "test-00002-of-00010.parquet"
+
+
+# -- on the real release (slow) ------------------------------------------------------------
+
+
+@pytest.mark.slow
+def test_layout_public_only_and_private_bundle_apart(built):
+    pub, priv = built
+    assert not priv.is_relative_to(pub) and not pub.is_relative_to(priv)
+    shards = sorted((pub / "data").rglob("*.parquet"))
+    assert shards
+    for path in shards:
+        assert re.fullmatch(r"(train|val|test)-\d{5}-of-\d{5}\.parquet", path.name)
+        schema = "observation" if path.parent.name == "history" else "episode_public"
+        vis = schemas.visibility(schema)
+        assert all(vis[c] == "public" for c in pq.read_schema(path).names)
+    assert (priv / "data").is_dir() and (priv / "scenes").is_dir()
+    assert not list(pub.rglob("*private*"))
+    for name in ("README.md", "croissant.json", "release_manifest.json", "SHA256SUMS", "assumptions.json",
+                 "audit/audit_summary.json", "figures/change_density.png"):
+        assert (pub / name).is_file(), name
+    assert list((pub / "sources").glob("*.json"))
+
+
+@pytest.mark.slow
+def test_card_front_matter_and_sources(built):
+    import yaml
+
+    pub, _ = built
+    text = (pub / "README.md").read_text()
+    front = yaml.safe_load(text.split("---")[1])
+    assert front["license"] == params.value("release/release", "license")
+    configs = {c["config_name"] for c in front["configs"]}
+    assert {"P", "history"} <= configs
+    for info in front["dataset_info"]:
+        for split in info["splits"]:
+            files = sorted((pub / "data" / info["config_name"]).glob(f"{split['name']}-*.parquet"))
+            assert sum(pq.read_metadata(f).num_rows for f in files) == split["num_examples"]
+    for name in ("ARAS", "CASAS", "HD-EPIC", "ParaHome", "OPPORTUNITY"):
+        assert name in text
+    assumptions = json.loads((pub / "assumptions.json").read_text())
+    assert "tasks/tasks" in assumptions and "provenance" in assumptions["tasks/tasks"]["protocol_mix"]
+
+
+@pytest.mark.slow
+def test_loads_with_datasets_and_duckdb(built):
+    import datasets
+    import duckdb
+
+    pub, _ = built
+    ds = datasets.load_dataset("parquet", data_dir=str(pub / "data" / "P"))
+    assert set(ds) == {"train", "validation", "test"}  # datasets maps the file prefix "val" to "validation"
+    for split in ds:
+        prefix = {"validation": "val"}.get(split, split)
+        files = sorted((pub / "data" / "P").glob(f"{prefix}-*.parquet"))
+        assert ds[split].num_rows == sum(pq.read_metadata(f).num_rows for f in files)
+    assert "candidate_states" in ds["train"].column_names
+    n = duckdb.sql(f"SELECT count(*) FROM '{pub}/data/P/*.parquet'").fetchall()[0][0]
+    assert n == sum(ds[s].num_rows for s in ds)
+    joined = duckdb.sql(
+        f"SELECT count(*) FROM (SELECT unnest(history_evidence_ids) AS e FROM '{pub}/data/P/train-*.parquet') h "
+        f"JOIN '{pub}/data/history/train-*.parquet' o ON o.evidence_id = h.e").fetchall()[0][0]
+    assert joined > 0
+
+
+@pytest.mark.slow
+def test_croissant_validates_with_per_file_sha256(built):
+    pub, _ = built
+    release.validate_croissant(pub / "croissant.json")
+    doc = json.loads((pub / "croissant.json").read_text())
+    files = {f["contentUrl"]: f["sha256"] for f in doc["distribution"]}
+    shards = sorted((pub / "data").rglob("*.parquet"))
+    assert set(files) == {p.relative_to(pub).as_posix() for p in shards}
+    for p in shards:
+        assert files[p.relative_to(pub).as_posix()] == release.sha256_file(p)
+    assert any(k.startswith("rai:") for k in doc)
+
+
+@pytest.mark.slow
+def test_verify_files_passes_and_detects_tampering(built, tmp_path):
+    pub, priv = built
+    assert release.verify_files(pub) == []
+    cpub, _ = rf.copy_release(pub, priv, tmp_path)
+    target = next((cpub / "data" / "P").glob("train-*.parquet"))
+    data = bytearray(target.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    target.write_bytes(bytes(data))
+    (cpub / "extra.txt").write_text("not listed")
+    problems = release.verify_files(cpub)
+    assert any("data/P/train" in p and "checksum" in p for p in problems)
+    assert any("extra.txt" in p for p in problems)
+
+
+@pytest.mark.slow
+def test_canary_in_every_release_file(built, tmp_path):
+    from audits import inputs, runner
+
+    pub, priv = built
+    canary = params.value("release/release", "canary").encode()
+    assert all(canary in p.read_bytes() for p in pub.rglob("*") if p.is_file())
+    cpub, cpriv = rf.copy_release(pub, priv, tmp_path)
+    readme = cpub / "README.md"
+    readme.write_text(readme.read_text().replace(canary.decode(), "removed"))
+    rep = runner.run(inputs.load_release(cpub, cpriv, rf.TEST_SEED), ["canary_in_every_file"])
+    assert not rep.passed
+    assert "README.md" in (rep.summary[0].first_failure or "")
+
+
+@pytest.mark.slow
+def test_test_split_nulls_analysis_labels(built):
+    from evoworld_build import parquet_io
+
+    _, priv = built
+    scene = next((priv / "scenes").iterdir())
+    events = parquet_io.read_table(scene / "worlds" / "worlds" / "routine.parquet", schema="world_event")
+    assert events["prior_refs"].null_count < events.num_rows
+    nulled = release.null_analysis_labels(events, "world_event", "test")
+    assert nulled["prior_refs"].null_count == nulled.num_rows
+    assert nulled["t"].equals(events["t"])
+    assert release.null_analysis_labels(events, "world_event", "train").equals(events)
+
+
+@pytest.mark.slow
+def test_cli_release_verify(built, tmp_path):
+    from click.testing import CliRunner
+
+    from evoworld_build.cli_release import release_group
+
+    pub, priv = built
+    seed = tmp_path / "seed.txt"
+    seed.write_text(str(rf.TEST_SEED))
+    res = CliRunner().invoke(release_group, ["verify", str(pub), "--seed-file", str(seed)])
+    assert res.exit_code == 0, res.output
+    assert "verified" in res.output
+    shutil.rmtree(tmp_path / "x", ignore_errors=True)
