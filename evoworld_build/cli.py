@@ -28,6 +28,7 @@ SUBCOMMANDS: tuple[tuple[str, str], ...] = (
     ("evoworld_build.cli_release", "audit_command"),
     ("evoworld_build.cli_release", "release_group"),
     ("evoworld_build.cli_release", "review_group"),
+    ("evoworld_build.cli_export", "export_command"),
 
 )
 

@@ -216,3 +216,40 @@ def test_the_build_passes_every_blocking_audit(built):
               if c.name != "ids_not_public_derivable"]
     report = runner.run(inputs.load(scene_out, params.value("build/default", "dev_root_seed")), checks)
     assert report.passed, runner.format_table(report)
+
+
+REFERENCE_PUBLIC_KEYS = {"id", "scene", "target", "query_time", "history", "candidate_states", "start",
+                         "navigation_budget", "task_type", "pair_group_id"}
+REFERENCE_PRIVATE_KEYS = {"id", "scene", "target_object", "current_state", "mobility_regime", "world",
+                          "history_world", "evolution_during_execution", "dynamic_denominator_member",
+                          "hidden_future_events", "private_answer"}
+
+
+def test_reference_layout_export_round_trip(built, tmp_path):
+    from evoworld_build import export
+
+    scene_out, _, _ = built
+    result = CliRunner().invoke(cli.main, ["export", str(scene_out), "--layout", "reference",
+                                           "--out", str(tmp_path / "ref"), "--private-out",
+                                           str(tmp_path / "ref-private")])
+    assert result.exit_code == 0, result.output
+    # Every public column has a home in the reference layout.
+    assert set(export.PUBLIC_FIELD_MAP) == set(schemas.columns_with("episode_public", "public"))
+    ours = {r["episode_id"]: r for t in _tables(scene_out, "public").values() if "task_type" in t.column_names
+            for r in t.to_pylist()}
+    for split in ("train", "val", "test"):
+        pub = [json.loads(x) for x in (tmp_path / "ref" / "episodes" / f"{split}.jsonl").read_text().splitlines()]
+        priv = [json.loads(x) for x in (tmp_path / "ref-private" / "private" / f"{split}.jsonl").read_text().splitlines()]
+        assert [p["id"] for p in pub] == [p["id"] for p in priv]  # same order and ids
+        for p, q in zip(pub, priv, strict=True):
+            assert REFERENCE_PUBLIC_KEYS <= set(p) and REFERENCE_PRIVATE_KEYS <= set(q)
+            mine = ours[p["id"]]
+            assert [c["state_id"] for c in p["candidate_states"]] == mine["candidate_states"]
+            assert [h["evidence_id"] for h in p["history"]] == mine["history_evidence_ids"]
+            assert all(h["timestamp"] <= p["query_time"] for h in p["history"])
+            assert p["navigation_budget"]["max_distance_m"] == mine["budget_path_m"]
+            assert "current_state" not in json.dumps(p)
+    assert not (tmp_path / "ref" / "private").exists()
+    bad = CliRunner().invoke(cli.main, ["export", str(scene_out), "--layout", "reference", "--out",
+                                        str(tmp_path / "x"), "--private-out", str(tmp_path / "x" / "p")])
+    assert bad.exit_code == 2 and "outside --out" in bad.output
