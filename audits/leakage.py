@@ -172,21 +172,21 @@ def _heldout_gain(x: np.ndarray, y: np.ndarray, fold: np.ndarray) -> float:
     """Held-out accuracy of 'majority label per feature value' minus the majority-class rate.
 
     Two folds (``fold`` is 0/1); each fold is predicted from the other, gains averaged.
+    Vectorised with a (feature value x label) count table, so a release-size audit stays
+    linear in the number of episodes. Ties go to the first label in sorted order.
     """
+    xs, xi = np.unique(np.asarray(x).astype(str), return_inverse=True)
+    ys, yi = np.unique(np.asarray(y).astype(str), return_inverse=True)
     gains = []
     for f in (0, 1):
         tr, te = fold != f, fold == f
         if not tr.any() or not te.any():
             continue
-        ytr, xtr = y[tr], x[tr]
-        labels, counts = np.unique(ytr, return_counts=True)
-        major = labels[np.argmax(counts)]
-        table: dict[Any, Any] = {}
-        for xv in np.unique(xtr):
-            lab, cnt = np.unique(ytr[xtr == xv], return_counts=True)
-            table[xv] = lab[np.argmax(cnt)]
-        pred = np.array([table.get(v, major) for v in x[te]], dtype=object)
-        gains.append(float(np.mean(pred == y[te]) - np.mean(y[te] == major)))
+        counts = np.zeros((len(xs), len(ys)), dtype=np.int64)
+        np.add.at(counts, (xi[tr], yi[tr]), 1)
+        major = int(np.bincount(yi[tr], minlength=len(ys)).argmax())
+        best = np.where(counts.sum(axis=1) > 0, counts.argmax(axis=1), major)
+        gains.append(float(np.mean(best[xi[te]] == yi[te]) - np.mean(yi[te] == major)))
     return float(np.mean(gains)) if gains else 0.0
 
 
