@@ -250,6 +250,9 @@ def placement_legal(inp: AuditInputs) -> list[dict[str, Any]]:
     j = _frame(inp)
     slots = true_slots(inp)
     details = []
+    kept_of = {sid: set(sd.index.kept_receptacles()) for sid, sd in inp.scenes.items()}
+    objects_of = {sid: {o["object_id"]: o for o in sd.profile["objects"]} for sid, sd in inp.scenes.items()}
+    slot_rows = {sid: list(sd.index.slots.itertuples(index=False)) for sid, sd in inp.scenes.items()}
     for i, r in j.iterrows():
         s = int(slots[i])
         sd = inp.scenes.get(r.scene_id)
@@ -259,9 +262,9 @@ def placement_legal(inp: AuditInputs) -> list[dict[str, Any]]:
         if s == UNPLACED:
             details.append("target is carried at the query time (no placement)")
             continue
-        srow = sd.index.slots.iloc[s]
-        kept = set(sd.index.kept_receptacles())
-        obj = next((o for o in sd.profile["objects"] if o["object_id"] == r.object_id), None)
+        srow = slot_rows[r.scene_id][s]
+        kept = kept_of[r.scene_id]
+        obj = objects_of[r.scene_id].get(r.object_id)
         problems = []
         if srow.receptacle_id not in kept:
             problems.append(f"slot {srow.slot_id} is on an excluded receptacle")
@@ -322,14 +325,23 @@ def _geodesics(inp: AuditInputs) -> dict[int, np.ndarray]:
     if cache is not None:
         return cache
     j = _frame(inp)
-    out = {}
-    for i, r in j.iterrows():
+    out: dict[int, np.ndarray] = {}
+    memo: dict[tuple, np.ndarray] = {}
+    # Episodes of one query share a start (and per world a goal): visit rows grouped by
+    # start so the nav grid's per-start field cache is hit, and compute each pair once.
+    rows = sorted(j.iterrows(), key=lambda ir: (ir[1].scene_id, tuple(ir[1].start_pose[:2])
+                                                if ir[1].start_pose is not None else ()))
+    for i, r in rows:
         sd = inp.scenes.get(r.scene_id)
         v = _viewpoints(r)
         if sd is None or len(v) == 0 or r.start_pose is None:
             out[i] = np.zeros(0)
             continue
-        out[i] = np.asarray(sd.index.nav.geodesic_many(np.asarray(r.start_pose[:2], float), v[:, :2]), float)
+        key = (r.scene_id, tuple(r.start_pose[:2]), v[:, :2].tobytes())
+        if key not in memo:
+            memo[key] = np.asarray(sd.index.nav.geodesic_many(np.asarray(r.start_pose[:2], float),
+                                                             v[:, :2]), float)
+        out[i] = memo[key]
     inp.__dict__["_geo"] = out
     return out
 
@@ -593,19 +605,25 @@ def goal_completeness(inp: AuditInputs) -> list[dict[str, Any]]:
     j = _frame(inp)
     slots = true_slots(inp)
     details = []
+    wanted: dict[tuple[str, int], list] = {}  # (scene, slot) -> sorted success viewpoints
+
+    def key(a: np.ndarray) -> list:
+        return sorted(map(tuple, np.round(a, 6)))
+
     for i, r in j.iterrows():
         sd = inp.scenes.get(r.scene_id)
         s = int(slots[i])
         if sd is None or s < 0:
             details.append("target slot unknown")
             continue
-        ids = sd.index.success_viewpoints(sd.index.slots.slot_id.iloc[s])
-        vps = sd.index.viewpoints.set_index("viewpoint_id")
-        want = vps.loc[ids, ["x", "y", "z", "yaw", "pitch"]].to_numpy(float) if ids else np.zeros((0, 5))
-        got = _viewpoints(r)
-        key = lambda a: sorted(map(tuple, np.round(a, 6)))  # noqa: E731
-        details.append(None if key(want) == key(got) else
-                       f"{len(got)} valid viewpoints but the true slot has {len(want)} success viewpoints")
+        if (r.scene_id, s) not in wanted:
+            ids = sd.index.success_viewpoints(sd.index.slots.slot_id.iloc[s])
+            vps = sd.index.viewpoints.set_index("viewpoint_id")
+            want = vps.loc[ids, ["x", "y", "z", "yaw", "pitch"]].to_numpy(float) if ids else np.zeros((0, 5))
+            wanted[(r.scene_id, s)] = key(want)
+        want_key, got = wanted[(r.scene_id, s)], _viewpoints(r)
+        details.append(None if want_key == key(got) else
+                       f"{len(got)} valid viewpoints but the true slot has {len(want_key)} success viewpoints")
     return episode_rows(FAMILY, "goal_completeness", j.episode_id.tolist(), [d is None for d in details],
                         details=details)
 
