@@ -21,6 +21,7 @@ from pathlib import Path
 from . import hssd, procgen, seeding
 from .config import MANIFESTS_DIR
 from .errors import ConfigError, SceneError, UsageError, describe
+from .params import read_tsv
 from .parquet_io import atomic_write_text, canonical_json
 from .scene import Scene
 
@@ -64,20 +65,8 @@ def load_catalog(path: Path = CATALOG_PATH) -> tuple[CatalogEntry, ...]:
     if meta.get("label") != "authored":
         raise ConfigError(describe("catalog must be labelled '# label: authored'", file=path))
     entries: list[CatalogEntry] = []
-    header: list[str] | None = None
     programs = procgen.load_params()["programs"]
-    for n, line in enumerate(path.read_text(encoding="utf-8").splitlines(), start=1):
-        if not line.strip() or line.startswith("#"):
-            continue
-        cells = line.split("\t")
-        if header is None:
-            if tuple(cells) != COLUMNS:
-                raise ConfigError(describe("bad catalog header", file=path, line=n, expected=list(COLUMNS), found=cells))
-            header = cells
-            continue
-        if len(cells) != len(COLUMNS):
-            raise ConfigError(describe("bad catalog row", file=path, line=n, expected=f"{len(COLUMNS)} cells", found=cells))
-        row = dict(zip(COLUMNS, cells, strict=True))
+    for n, row in read_tsv(path, COLUMNS, what="catalog"):
         if row["source"] != "procedural":
             raise ConfigError(describe("unknown scene source", file=path, line=n, field="source",
                                        expected="procedural", found=row["source"]))

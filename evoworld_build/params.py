@@ -51,3 +51,28 @@ def value(name: str, key: str) -> Any:
 def values(name: str) -> dict[str, Any]:
     """All parameters of a file as ``{key: value}`` (for config hashing)."""
     return {k: v["value"] for k, v in load(name).items() if not k.startswith("_") and k != "provenance"}
+
+
+def read_tsv(path, columns: tuple[str, ...], *, what: str = "table"):
+    """Rows of a tab-separated authored table as ``(line number, {column: cell})``.
+
+    Blank lines and ``#`` comments are skipped; the first other line must be exactly
+    ``columns``, and every row must have as many cells. Errors name file and line.
+    """
+    from pathlib import Path
+
+    header_seen = False
+    for n, line in enumerate(Path(path).read_text(encoding="utf-8").splitlines(), start=1):
+        if not line.strip() or line.startswith("#"):
+            continue
+        cells = line.split("\t")
+        if not header_seen:
+            if tuple(cells) != tuple(columns):
+                raise ConfigError(describe(f"bad {what} header", file=path, line=n, expected=list(columns),
+                                           found=cells))
+            header_seen = True
+            continue
+        if len(cells) != len(columns):
+            raise ConfigError(describe(f"bad {what} row", file=path, line=n, expected=f"{len(columns)} cells",
+                                       found=cells))
+        yield n, dict(zip(columns, cells, strict=True))

@@ -22,6 +22,7 @@ import trimesh
 
 from .config import MANIFESTS_DIR
 from .errors import ConfigError, MissingDependencyError, describe
+from .params import read_tsv
 
 TABLE_PATH = MANIFESTS_DIR / "scenes" / "small_objects.tsv"
 VOCAB_PATH = MANIFESTS_DIR / "vocab" / "objects.tsv"
@@ -128,19 +129,7 @@ def load_small_objects(path: Path = TABLE_PATH) -> tuple[SmallObject, ...]:
     vocab = _vocab()
     data = None
     out: list[SmallObject] = []
-    header = None
-    for n, line in enumerate(Path(path).read_text(encoding="utf-8").splitlines(), start=1):
-        if not line.strip() or line.startswith("#"):
-            continue
-        cells = line.split("\t")
-        if header is None:
-            if tuple(cells) != COLUMNS:
-                raise ConfigError(describe("bad header", file=path, line=n, expected=list(COLUMNS), found=cells))
-            header = cells
-            continue
-        if len(cells) != len(COLUMNS):
-            raise ConfigError(describe("bad row", file=path, line=n, expected=f"{len(COLUMNS)} cells", found=cells))
-        row = dict(zip(COLUMNS, cells, strict=True))
+    for n, row in read_tsv(path, COLUMNS, what="small-object"):
         if row["category"] not in vocab:
             raise ConfigError(describe("category not in the object vocabulary", file=path, line=n,
                                        field="category", expected=f"a term of {VOCAB_PATH.name}", found=row["category"]))
