@@ -130,47 +130,78 @@ def irregular_independence(pw: PairedWorlds, variant: str = "routine") -> list[d
 # --- the mobility-type rule ----------------------------------------------------------------
 
 
+def _activity_lock(pw: PairedWorlds, variant: str, sel: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray]:
+    """Per object: share of its selected relocations made within ``tol`` s of a start or end
+    of an activity of the acting resident, and the share expected by chance for moves by the
+    same residents at uniform times (the part of that resident's horizon covered by the
+    +/- ``tol`` windows around its activity boundaries). Moves without an actor count as
+    unlocked."""
+    ev = pw.worlds[variant].events
+    a = pw.activities
+    n = len(pw.profile.objects)
+    horizon = pw.days * DAY
+    hit = np.zeros(len(ev), dtype=bool)
+    chance = np.zeros(len(ev))
+    for r in range(len(pw.profile.residents)):
+        b = np.unique(np.concatenate([a.start[a.resident == r], a.end[a.resident == r]]))
+        m = sel & (ev.actor == r)
+        if not len(b) or not m.any():
+            continue
+        t = ev.t[m]
+        i = np.searchsorted(b, t)
+        d = np.minimum(np.abs(t - b[np.clip(i - 1, 0, len(b) - 1)]), np.abs(b[np.clip(i, 0, len(b) - 1)] - t))
+        hit[m] = d <= tol
+        # measure of the union of the boundary windows (neighbouring windows overlap)
+        covered = float(np.minimum(np.diff(b), 2 * tol).sum() + 2 * tol)
+        chance[m] = min(1.0, covered / horizon)
+    share = np.zeros(n)
+    base = np.zeros(n)
+    for o in range(n):
+        m = sel & (ev.obj == o)
+        if m.any():
+            share[o] = float(hit[m].mean())
+            base[o] = float(chance[m].mean())
+    return share, base
+
+
 def mobility_features(pw: PairedWorlds, variant: str, days: tuple[int, int],
                       ref_days: tuple[int, int] | None = None) -> dict[str, np.ndarray]:
     """Per object over ``days`` (inclusive), from the realized trajectory only:
 
     - ``r_move``: relocations per day;
-    - ``G_act``: activity locking of destinations = accuracy of the mode destination per
-      (activity in progress, receptacle left) minus accuracy of the overall mode;
+    - ``G_act``: activity locking gain = share of relocations made at a start or end of an
+      activity of the acting resident (within ``audit_activity_lock_s``) minus the share
+      expected by chance for the same residents (routine chain steps happen at activity
+      boundaries; personal drops, delayed returns and irregular moves mostly do not);
     - ``C_habit``: share of relocations onto the object's two most used destinations.
 
-    The modes and top destinations are learned on ``ref_days`` (default: ``days`` itself),
-    so that features of a short evaluation window are not inflated by few samples.
+    The top destinations are learned on ``ref_days`` (default: ``days`` itself), so that
+    features of a short evaluation window are not inflated by few samples.
+
+    ``G_act`` deliberately does not condition the destination on the receptacle left: any
+    object shuttling between two spots (a bag between its hook and the hall) has its next
+    destination fixed by where it is, whatever the activity, which made destination-mode
+    gains as high for two-spot personal objects as for routine chains.
     """
+    d = definitions()
     ev = pw.worlds[variant].events
-    src, rel = event_sources(pw, variant)
+    _, rel = event_sources(pw, variant)
     n = len(pw.profile.objects)
     day = (ev.t // DAY).astype(np.int64)
     sel = rel & (day >= days[0]) & (day <= days[1])
     ref = sel if ref_days is None else rel & (day >= ref_days[0]) & (day <= ref_days[1])
     span = days[1] - days[0] + 1
     r_move = np.bincount(ev.obj[sel], minlength=n) / span
-    g_act = np.zeros(n)
+    share, chance = _activity_lock(pw, variant, sel, float(d["audit_activity_lock_s"]))
+    g_act = np.where(r_move > 0, share - chance, 0.0)
     c_habit = np.zeros(n)
-    # the chain state a move happens in: (activity in progress, receptacle it leaves)
-    tbin = np.array([f"{a}|{int(r)}" for a, r in zip(ev.activity, src, strict=True)], dtype=object)
     for o in range(n):
         mo, mr = sel & (ev.obj == o), ref & (ev.obj == o)
         if mr.sum() < 3 or not mo.any():
             continue
-        dref, bref = ev.to_rec[mr], tbin[mr]
-        cnt = Counter(dref.tolist())
-        overall = max(sorted(cnt), key=lambda k: cnt[k])
+        cnt = Counter(ev.to_rec[mr].tolist())
         top2 = set(sorted(cnt, key=lambda k: (-cnt[k], k))[:2])
-        bin_mode = {}
-        for b in sorted(set(bref.tolist())):
-            cb = Counter(dref[bref == b].tolist())
-            bin_mode[b] = max(sorted(cb), key=lambda k: cb[k])
-        dest, bins = ev.to_rec[mo], tbin[mo]
-        hit_t = sum(int(bin_mode.get(b, overall) == x) for x, b in zip(dest.tolist(), bins.tolist(), strict=True))
-        hit_f = int((dest == overall).sum())
-        g_act[o] = (hit_t - hit_f) / len(dest)
-        c_habit[o] = float(np.isin(dest, list(top2)).mean())
+        c_habit[o] = float(np.isin(ev.to_rec[mo], list(top2)).mean())
     return {"r_move": r_move, "G_act": g_act, "C_habit": c_habit}
 
 
@@ -199,31 +230,52 @@ def apply_rule(f: dict[str, np.ndarray], th: dict[str, float]) -> np.ndarray:
     return out
 
 
+def _train_windows(tr: tuple[int, int], length: int) -> list[tuple[tuple[int, int], tuple[int, int]]]:
+    """(feature window, reference window) pairs inside the train days: consecutive windows of
+    the evaluation window's length over the second half of the train days, each with the
+    train days before it as reference (as the evaluation window has all train days)."""
+    half = (int(tr[0]) + int(tr[1])) // 2
+    out = []
+    start = half + 1
+    while start + length - 1 <= int(tr[1]):
+        out.append(((start, start + length - 1), (int(tr[0]), start - 1)))
+        start += length
+    return out or [((half + 1, int(tr[1])), (int(tr[0]), half))]
+
+
 def mobility_rule(pw: PairedWorlds, variant: str = "routine") -> list[dict[str, Any]]:
-    """Thresholds selected on the train days, then frozen and applied to days 80-89."""
+    """Thresholds selected on the train days, then frozen and applied to the days after them.
+
+    The thresholds are fitted on features of windows as long as the evaluation window (pooled
+    over the second half of the train days): features of a 10-day window are noisier than
+    those of 40 days, and a threshold placed in the gap of low-noise features misclassifies
+    noisy evaluation features.
+    """
     d = definitions()
     tr = tuple(d["train_days"])
     if pw.days <= int(tr[1]) + 1:  # a short world: the same 80/20 chronological split
         tr = (0, int(pw.days * 0.8) - 1)
     ev_days = (int(tr[1]) + 1, pw.days - 1)
     intended = np.array([o.regime for o in pw.profile.objects])
-    # thresholds: features of the first half of the train days, modes from the second half
-    half = (int(tr[0]) + int(tr[1])) // 2
-    f_tr = mobility_features(pw, variant, (half + 1, int(tr[1])), ref_days=(int(tr[0]), half))
-    th = {"tau_move": _best_threshold(f_tr["r_move"], intended == "stable", below=True)}
-    ns = intended != "stable"
-    th["tau_act"] = _best_threshold(f_tr["G_act"][ns], intended[ns] == "routine") if ns.any() else 1.0
-    rest = ns & (intended != "routine")
-    th["tau_habit"] = _best_threshold(f_tr["C_habit"][rest], intended[rest] == "personal") if rest.any() else 1.0
+    wins = _train_windows(tr, ev_days[1] - ev_days[0] + 1)
+    feats = [mobility_features(pw, variant, w, ref_days=ref) for w, ref in wins]
+    f_tr = {k: np.concatenate([f[k] for f in feats]) for k in feats[0]}
+    lab = np.concatenate([intended] * len(feats))
+    th = {"tau_move": _best_threshold(f_tr["r_move"], lab == "stable", below=True)}
+    ns = lab != "stable"
+    th["tau_act"] = _best_threshold(f_tr["G_act"][ns], lab[ns] == "routine") if ns.any() else 1.0
+    rest = ns & (lab != "routine")
+    th["tau_habit"] = _best_threshold(f_tr["C_habit"][rest], lab[rest] == "personal") if rest.any() else 1.0
     f_ev = mobility_features(pw, variant, ev_days, ref_days=tr)
     got = apply_rule(f_ev, th)
     acc = float((got == intended).mean())
     per = {r: round(float((got[intended == r] == r).mean()), 4) for r in REGIMES if (intended == r).any()}
+    confused = dict(sorted(Counter(f"{a}->{b}" for a, b in zip(intended, got, strict=True) if a != b).items()))
     need = float(d["audit_regime_recovery_min"])
     return [_row("mobility_rule_recovery", acc >= need, round(acc, 4), need,
-                 f"share of objects whose regime the rule recovers; thresholds frozen on days {tr[0]}-{tr[1]}, "
-                 f"applied to days {ev_days[0]}-{ev_days[1]}",
-                 {"per_regime": per, "thresholds": {k: round(v, 5) for k, v in th.items()}})]
+                 f"share of objects whose regime the rule recovers; thresholds frozen on {len(wins)} windows of "
+                 f"days {wins[0][0][0]}-{wins[-1][0][1]}, applied to days {ev_days[0]}-{ev_days[1]}",
+                 {"per_regime": per, "thresholds": {k: round(v, 5) for k, v in th.items()}, "confused": confused})]
 
 
 # --- regime coverage -----------------------------------------------------------------------

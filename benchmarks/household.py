@@ -3,7 +3,8 @@
 Inputs (the default house's SceneIndex and the priors fitted from the real sources) are
 loaded first and not timed; then the profile draw, the resident layer, the routine world,
 the random control (the static world is free) are timed, best of ``--repeat`` runs.
-Goal (issue 5): <= 5 s on 2 cores. Run: ``.venv/bin/python benchmarks/household.py``.
+Goal (issue 5): <= 5 s on 2 cores. Also prints the process CPU seconds (robust to other
+load on a shared machine) and the load average. Run: ``.venv/bin/python benchmarks/household.py``.
 """
 
 from __future__ import annotations
@@ -25,7 +26,9 @@ def main() -> None:
     inp = household.load_inputs()
     t_in = time.perf_counter() - t0
     best: dict[str, float] = {}
+    cpu = float("inf")
     for _ in range(args.repeat):
+        c0 = time.process_time()
         t = time.perf_counter()
         prof = household.draw_household(inp.priors, inp.space, root_seed=seed, scene_id=inp.scene_id)
         t1 = time.perf_counter()
@@ -35,6 +38,7 @@ def main() -> None:
         t3 = time.perf_counter()
         worlds.randomize(routine, prof, inp.space, root_seed=seed, days=args.days)
         t4 = time.perf_counter()
+        cpu = min(cpu, time.process_time() - c0)
         for k, v in (("profile", t1 - t), ("residents", t2 - t1), ("routine", t3 - t2), ("random", t4 - t3),
                      ("total", t4 - t)):
             best[k] = min(best.get(k, float("inf")), v)
@@ -42,6 +46,17 @@ def main() -> None:
           f"{len(routine.events)} routine state changes (inputs loaded in {t_in:.1f} s, not timed)")
     print(f"seconds (best of {args.repeat}): " + ", ".join(f"{k} {v:.2f}" for k, v in best.items()))
     print(f"household_90d_3worlds_s {best['total']:.2f}  (goal <= 5.0)")
+    # on a shared machine the wall time includes waiting for a core; the CPU time does not
+    print(f"household_90d_3worlds_cpu_s {cpu:.2f}  (process CPU seconds of the same run; load {_load()})")
+
+
+def _load() -> str:
+    import os
+
+    try:
+        return ", ".join(f"{x:.1f}" for x in os.getloadavg())
+    except OSError:
+        return "n/a"
 
 
 if __name__ == "__main__":

@@ -166,6 +166,11 @@ def map_priors_document(doc: Mapping[str, Any], fallback: Mapping[str, Any]) -> 
             put("leisure.weights", weights, epd, "activity.episodes_per_day",
                 f"episodes per day of {taken} as free-time weights; others from the fallback manifest")
     e = _doc_param(doc, "activity.successor")
+    if e and isinstance(e["value"], Mapping) and e["value"]:
+        succ = {str(a): {str(b): float(p) for b, p in sorted(nxt.items())} for a, nxt in sorted(e["value"].items())
+                if isinstance(nxt, Mapping)}
+        put("activity.successor", succ, e, "activity.successor",
+            "P(next | previous activity) for the free-time router")
     if e and "eating" in e["value"]:
         put("meal.wash_prob", float(e["value"]["eating"].get("washing_dishes", 0.0)), e, "activity.successor",
             "P(washing_dishes next | eating)")

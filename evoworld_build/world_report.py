@@ -579,6 +579,13 @@ def format_report(rep: dict[str, Any]) -> str:
                      f"mean {x['routine_mean']} vs {x['random_mean']} ({x['mean_rel_diff']:.3f}), "
                      f"decile distance {x['decile_rel_diff']:.3f}, KS {x['ks']}  "
                      f"{'ok' if x['ok'] else 'NOT ok'}")
+    rc = f.get("random_control", {})
+    lines.append(f"  random control: {rc.get('placements', 1)} placement passes, {rc.get('slot_swaps_total', 0)} swaps, "
+                 f"{rc.get('reorders_total', 0)} reorders, {rc.get('end_repairs', 0)} end repairs, "
+                 f"{rc.get('retimed_objects', 0)} objects re-timed, "
+                 f"{rc.get('postponed_events', 0)} moves postponed ({rc.get('long_waits', 0)} over a day); "
+                 f"unplaced at the horizon: {rc.get('dropped_at_horizon', 0)} changes of objects "
+                 f"{rc.get('unplaced_objects', [])}")
     lr = rep["learnability"]
     lines.append(f"learnability (days 0-79 -> 85-89): routine time-of-day {lr['routine']['time_of_day']} vs "
                  f"frequency {lr['routine']['object_frequency']} (gain {lr['routine']['gain']:+.3f}); random "

@@ -5,7 +5,8 @@ One pass per household, in time order, no daily reset:
 1. **Residents** (:func:`simulate_residents`): per resident-day an explicit-duration,
    time-inhomogeneous activity schedule - sleep/wake anchors, meals (prep, eat, wash) with
    joint meals across residents, work or outings, hygiene, toileting, medication, chores,
-   free time drawn by hour-dependent weights, night toilet trips - then region stays with
+   free time from a router that mixes the measured successor statistics P(next | previous)
+   (ARAS) with the hour-dependent weights, night toilet trips - then region stays with
    micro-excursions. Shared by all three worlds.
 2. **Routine world objects** (:func:`simulate_objects`): routine objects follow activity
    chains with chain-specific locations and waits (dishes wait in the sink for washing up);
@@ -19,6 +20,12 @@ One pass per household, in time order, no daily reset:
    1 h, same day, carried spells unbroken) and moved as blocks to uniform times; the
    object's relocation destinations permuted over the horizon and repaired (no move onto the
    current receptacle, within-region count kept by a constrained swap chain); causes detached.
+   Each object's destination multiset is kept exactly: a full destination waits and the
+   object's remaining destinations are reordered (never substituted); the last destination is
+   the routine world's last one, in an end slot fixed in advance, so the end state fits; moves
+   still waiting at the end are repaired (swapped with an earlier destination of the same
+   object that was free then) or the stuck objects re-drawn; what cannot be placed at all is
+   counted and reported, never an exception.
 4. **Static world**: the same initial placements, no object events.
 
 Randomness: ``rng(root_seed, scene, variant, day, stage, ...)`` only (variant ``shared`` for
@@ -234,6 +241,8 @@ def simulate_residents(profile: HouseholdProfile, space: PlacementSpace, priors:
     leis_names = sorted(leis_w)
     leis_base = np.array([leis_w[a] for a in leis_names], dtype=float)
     tv_i = leis_names.index("watching_tv") if "watching_tv" in leis_names else -1
+    successor = priors["activity.successor"]
+    succ_w = float(priors["activity.successor_weight"])
     prev_bed = [0.0] * n_res
     joint_eat: dict[tuple[int, str], float] = {}
     for day in range(days):
@@ -328,9 +337,12 @@ def simulate_residents(profile: HouseholdProfile, space: PlacementSpace, priors:
             n_toilet = int(g.poisson(priors["toilet.rate_per_day"]))
             for tt in np.sort(g.uniform(wake, bed, n_toilet)):
                 plan.insert(float(tt), _lognormal(g, priors["toilet.duration"]), "toileting", max_delay=1800)
-            # free time fills the gaps
+            # free time fills the gaps: a router over free-time activities, P(a | previous, hour)
+            # = measured successor preference (ARAS bigram) mixed with the hourly propensity
+            ends = {round(b1, 6): act for _, b1, act, _ in plan.blocks}
             for a, b in plan.gaps(60.0):
                 t = a
+                prev = ends.get(round(a, 6), "sleeping" if a == wake else "")
                 while b - t >= 60.0:
                     hour = ((t - base) / HOUR) % 24
                     w = leis_base.copy()
@@ -341,12 +353,14 @@ def simulate_residents(profile: HouseholdProfile, space: PlacementSpace, priors:
                         names = [*leis_names, "working"]
                     else:
                         names = leis_names
-                    act = names[int(g.choice(len(names), p=w / w.sum()))]
+                    p = _route(w, names, successor.get(prev), succ_w)
+                    act = names[int(g.choice(len(names), p=p))]
                     d = min(_lognormal(g, leis_d[act]), b - t)
                     if b - (t + d) < 300.0:
                         d = b - t
                     plan.blocks.append((t, t + d, act, ""))
                     t += d
+                    prev = act
             plan.blocks.sort()
             for b0, b1, act, meal in plan.blocks:
                 reg = _room_region(space, res, act, rooms, g)
@@ -367,6 +381,26 @@ def simulate_residents(profile: HouseholdProfile, space: PlacementSpace, priors:
         kind=np.array([x[6] for x in rows], dtype=object))
     stays = _stays(acts, profile, space, priors, root_seed=root_seed, days=days)
     return acts, stays, exceptions
+
+
+def _route(propensity: np.ndarray, names: list[str], successor: Mapping[str, float] | None,
+           weight: float) -> np.ndarray:
+    """(len(names),) probabilities of the next free-time activity.
+
+    ``propensity`` are the hour's weights of ``names``; ``successor`` the measured
+    P(next | previous activity) (None or empty: no measurement for the previous activity).
+    Both are restricted to ``names`` and renormalised, then mixed with ``weight`` on the
+    successor: the measured order shapes the sequence while the hourly profile keeps every
+    activity reachable.
+    """
+    pi = propensity / propensity.sum()
+    if not successor:
+        return pi
+    s = np.array([float(successor.get(n, 0.0)) for n in names])
+    if s.sum() <= 0:
+        return pi
+    p = weight * s / s.sum() + (1.0 - weight) * pi
+    return p / p.sum()
 
 
 def _away(plan: _DayPlan, start: float, dur: float, g: np.random.Generator, max_delay: float = 1800.0) -> None:
@@ -563,6 +597,25 @@ class _Occupancy:
             if occ[s] < 0 and all(occ[c] < 0 for c in self.conf[s]):
                 return s
         return -1
+
+    def free_slot_avoiding(self, rec: int, size: int, reserved: set[int]) -> int:
+        """Like :meth:`free_slot`, preferring slots outside ``reserved`` (others' end slots)."""
+        slots = self.rec_slots.get((rec, size))
+        if slots is None:
+            return -1
+        occ = self.occ
+        fallback = -1
+        for s in slots:
+            if occ[s] < 0 and all(occ[c] < 0 for c in self.conf[s]):
+                if s not in reserved:
+                    return s
+                if fallback < 0:
+                    fallback = s
+        return fallback
+
+    def slot_free(self, s: int) -> bool:
+        occ = self.occ
+        return occ[s] < 0 and all(occ[c] < 0 for c in self.conf[s])
 
     def take(self, s: int, o: int) -> None:
         self.occ[s] = o
@@ -1122,8 +1175,62 @@ def _episodes(t: np.ndarray, carried_after: np.ndarray, gap: float) -> np.ndarra
 
 def randomize(routine: World, profile: HouseholdProfile, space: PlacementSpace, *, root_seed: int,
               days: int) -> World:
-    """The random control: per object the same moves per day and the same destination
-    multiset as the routine world, episodes moved as blocks, temporal/actor structure removed."""
+    """The random control: per object the same moves and exactly the same destination
+    multiset as the routine world, episodes moved as blocks, temporal/actor structure removed.
+
+    Destinations are never substituted: an event whose destination is full waits, and the
+    object's remaining destinations are reordered (a swap, else a minimal reorder of the
+    rest) so that a free one comes first. Only if an object still has events waiting when
+    the world ends are that object's episode blocks re-timed (a fresh draw, at most
+    ``random_retime_attempts`` times); what still cannot be placed then is counted in
+    ``stats['dropped_at_horizon']`` and the per-object list ``stats['unplaced_objects']``
+    (reported by the fairness report), never an exception that aborts a build.
+    """
+    d = definitions()
+    retime: dict[int, int] = {}
+    best: World | None = None
+    repairs = 0
+    totals = {"placements": 0, "slot_swaps_total": 0, "reorders_total": 0}
+
+    def place(plan: dict[str, Any], rec: np.ndarray) -> tuple[World, dict[str, Any]]:
+        world, info = _place_random(plan, rec, profile, space, days=days)
+        totals["placements"] += 1
+        totals["slot_swaps_total"] += world.stats["slot_swaps"]
+        totals["reorders_total"] += world.stats["reorders"]
+        return world, info
+
+    for attempt in range(int(d["random_retime_attempts"]) + 1):
+        plan = _random_plan(routine, profile, space, root_seed=root_seed, days=days, retime=retime)
+        rec = plan["rec"].copy()
+        world, info = place(plan, rec)
+        for _ in range(int(d["random_repair_rounds"])):
+            if not info["free_end"] or not _repair_pending(plan, rec, world, info, profile, space):
+                break
+            repairs += 1
+            # place again from the repaired arrangement (it keeps the swaps and reorders of
+            # the last placement, so the same conflicts are not met again)
+            world, info = place(plan, rec)
+        if best is None or world.stats["dropped_at_horizon"] < best.stats["dropped_at_horizon"]:
+            best = world
+        if not info["free_end"]:
+            break
+        for o in info["free_end"]:  # a fresh draw of these objects' blocks and order
+            retime[int(o)] = attempt + 1
+    assert best is not None
+    best.stats["end_repairs"] = repairs
+    best.stats["retimed_objects"] = len(retime)
+    best.stats.update(totals)
+    return best
+
+
+def _random_plan(routine: World, profile: HouseholdProfile, space: PlacementSpace, *, root_seed: int,
+                 days: int, retime: Mapping[int, int] | None = None) -> dict[str, Any]:
+    """Phases 1-2 of the random control: episode blocks at uniform times, then each object's
+    relocation destinations permuted (groups kept) and the within-region count matched.
+    Returns the events in their new time order (``t``, ``obj``, ``rec``, ``rel``) plus what
+    the placement phase needs. Objects in ``retime`` (object -> attempt) get a fresh draw of
+    their block times and destination order."""
+    retime = retime or {}
     d = definitions()
     gap = float(d["episode_gap_s"])
     w0, w1 = (float(x) * HOUR for x in d["random_window_h"])
@@ -1157,7 +1264,7 @@ def randomize(routine: World, profile: HouseholdProfile, space: PlacementSpace, 
                 continue
             by_day.setdefault(d0, []).append(e)
         kept_days += len(fixed_days)
-        g_obj = seeded_rng(root_seed, scene, "random", 0, "blocks", o)
+        g_obj = seeded_rng(root_seed, scene, "random", 0, "blocks", o, *(() if o not in retime else (int(retime[o]),)))
         for day, blocks in sorted(by_day.items()):
             if day in fixed_days:
                 continue
@@ -1206,7 +1313,12 @@ def randomize(routine: World, profile: HouseholdProfile, space: PlacementSpace, 
         if not len(pos):
             continue
         grp = end_sorted[pos].astype(np.int64)
-        dest, borrowed = _arrange_grouped(rec_sorted[pos], grp, int(home[o]), g)
+        g_o = g if o not in retime else seeded_rng(root_seed, scene, "random", 0, "destinations", o, int(retime[o]))
+        dest, borrowed = _arrange_grouped(rec_sorted[pos], grp, int(home[o]), g_o)
+        # the last destination is the routine world's last one: the end state of the horizon is
+        # then the routine world's, which is known to fit, so no object is left waiting at the end
+        routine_pos = np.flatnonzero((ev.obj == o) & reloc)
+        dest = _pin_last(dest, int(ev.to_rec[routine_pos[-1]]), int(home[o]))
         mixed += borrowed
         seqs[o] = pos
         groups[o] = grp
@@ -1223,18 +1335,80 @@ def randomize(routine: World, profile: HouseholdProfile, space: PlacementSpace, 
         if not rel_sorted[e]:
             rec_sorted[e] = last[o]
         last[o] = rec_sorted[e]
+    rel_pos = {o: np.flatnonzero((obj_sorted == o) & rel_sorted) for o in range(len(profile.objects))}
+    final_slot = _end_slots(ev, rec_sorted, rel_pos, profile, space)
+    return {"t": t_sorted, "final_slot": final_slot, "obj": obj_sorted, "rec": rec_sorted, "rel": rel_sorted, "home": home, "rel_pos": rel_pos,
+            "stats": {"within_target": target_within, "within_achieved": within, "object_days_kept_in_time": kept_days,
+                      "group_borrows": mixed}}
+
+
+def _end_slots(ev: EventLog, rec: np.ndarray, rel_pos: dict[int, np.ndarray], profile: HouseholdProfile,
+               space: PlacementSpace) -> np.ndarray:
+    """(objects,) the slot each object holds at the end of the random world, -1 if it ends
+    carried or has no pinned end slot.
+
+    Objects without a relocation keep their home slot (their put-backs reuse it). Every other
+    object ends on its last planned destination (the routine world's last one, see
+    :func:`_pin_last`), in the routine world's final slot when that does not conflict with
+    the slots fixed so far, else in the first free non-conflicting slot of that receptacle.
+    A mutually conflict-free end state known in advance means no object waits at the end."""
+    n = len(profile.objects)
+    ends_carried = np.zeros(n, dtype=bool)
+    routine_slot = np.array([ob.home_slot for ob in profile.objects], dtype=np.int64)
+    for e in range(len(ev)):
+        o = int(ev.obj[e])
+        ends_carried[o] = ev.to_rec[e] < 0
+        if ev.to_rec[e] >= 0:
+            routine_slot[o] = int(ev.slot[e])
+    occ = _Occupancy(space)
+    out = np.full(n, -1, dtype=np.int64)
+    movers = []
+    for ob in profile.objects:
+        if ends_carried[ob.index]:
+            continue
+        if not len(rel_pos[ob.index]):
+            out[ob.index] = ob.home_slot
+            occ.take(ob.home_slot, ob.index)
+        else:
+            movers.append(ob.index)
+    later = []
+    for o in movers:  # first every object that can keep the routine world's final slot
+        s = int(routine_slot[o])
+        if int(space.slot_rec[s]) == int(rec[rel_pos[o][-1]]) and occ.slot_free(s):
+            out[o] = s
+            occ.take(s, o)
+        else:
+            later.append(o)
+    for o in later:
+        s = occ.free_slot(int(rec[rel_pos[o][-1]]), profile.objects[o].size)
+        if s >= 0:
+            out[o] = s
+            occ.take(s, o)
+    return out
+
+
+def _place_random(plan: dict[str, Any], rec_sorted: np.ndarray, profile: HouseholdProfile, space: PlacementSpace, *,
+                  days: int) -> tuple[World, dict[str, Any]]:
+    """Phase 3 of the random control: slots, chronologically, with the same conflict rules.
+
+    ``rec_sorted`` (the planned destinations, modified in place by swaps and reorders).
+    Returns the world and, per object whose events still wait when the world ends, the
+    receptacles that are free for it in the end state (for :func:`_repair_final`).
+    """
+    d = definitions()
+    t_sorted, obj_sorted, rel_sorted, home = plan["t"], plan["obj"], plan["rel"], plan["home"]
+    n_all = len(t_sorted)
     # --- 3. slots, chronologically, with the same conflict rules --------------------------
     occ = _Occupancy(space)
     cur_slot = np.array([ob.home_slot for ob in profile.objects], dtype=np.int64)
     for ob in profile.objects:
         occ.take(ob.home_slot, ob.index)
-    slots = np.full(len(order), -1, dtype=np.int64)
-    stats = {"slot_swaps": 0, "unplaceable": 0, "within_target": target_within, "within_achieved": within,
-             "object_days_kept_in_time": kept_days, "group_borrows": mixed}
+    slots = np.full(n_all, -1, dtype=np.int64)
+    stats = {"slot_swaps": 0, **plan["stats"]}
     # a put-back's receptacle slot stays reserved while the object is carried
-    next_is_putback = np.zeros(len(order), dtype=bool)
+    next_is_putback = np.zeros(n_all, dtype=bool)
     nxt: dict[int, int] = {}
-    for e in range(len(order) - 1, -1, -1):
+    for e in range(n_all - 1, -1, -1):
         o = int(obj_sorted[e])
         if o in nxt:
             k = nxt[o]
@@ -1244,7 +1418,7 @@ def randomize(routine: World, profile: HouseholdProfile, space: PlacementSpace, 
     # per object a queue of its events; a heap holds each object's next event, so an event
     # whose destination is full can wait (postponed) without reordering that object's events
     queues: dict[int, list[int]] = {}
-    for e in range(len(order)):
+    for e in range(n_all):
         queues.setdefault(int(obj_sorted[e]), []).append(e)
     heads = {o: 0 for o in queues}
     heap = [(float(t_sorted[q[0]]), int(q[0]), o) for o, q in queues.items()]
@@ -1255,13 +1429,23 @@ def randomize(routine: World, profile: HouseholdProfile, space: PlacementSpace, 
     max_wait = float(d["random_postpone_max_s"])
     stats["postponed_events"] = 0
     stats["postponed_seconds"] = 0.0
-    stats["destination_substitutions"] = 0
+    stats["reorders"] = 0
     stats["dropped_at_horizon"] = 0
-    dropped = np.zeros(len(order), dtype=bool)
+    stats["long_waits"] = 0
+    dropped = np.zeros(n_all, dtype=bool)
+    unplaced: set[int] = set()
     last_rec = home.copy()
     full_at: dict[str, int] = {}
     stats["postponed_by_class"] = full_at
-    rel_pos = {o: np.array([e for e in q if rel_sorted[e]], dtype=np.int64) for o, q in queues.items()}
+    reorder_every = float(d["random_reorder_every_s"])
+    retry_every = max(1, int(round(reorder_every / step)))
+    rel_pos = plan["rel_pos"]
+    final_slot = plan["final_slot"]
+    last_rel = {o: int(p[-1]) for o, p in rel_pos.items() if len(p) and final_slot[o] >= 0}
+    reserved: set[int] = set()
+    for o in last_rel:
+        reserved.add(int(final_slot[o]))
+        reserved.update(occ.conf[int(final_slot[o])])
     while heap:
         t, e, o = heapq.heappop(heap)
         rec = int(rec_sorted[e])
@@ -1274,47 +1458,45 @@ def randomize(routine: World, profile: HouseholdProfile, space: PlacementSpace, 
             slots[e] = cur_slot[o]
             rec_sorted[e] = last_rec[o]
         else:
-            s = occ.free_slot(rec, int(size[o]))
-            tries = int(round((t - t_sorted[e]) / step))
-            if s < 0 and rel_sorted[e] and tries % 15 == 0:
+            if e == last_rel.get(o, -1) and int(space.slot_rec[final_slot[o]]) == rec and rel_sorted[e]:
+                # the pinned last move goes to the routine world's final slot: the end state is
+                # then the routine world's, whose slots are known not to conflict
+                s = int(final_slot[o]) if occ.slot_free(int(final_slot[o])) else -1
+            else:
+                # keep clear of the end slots when possible (two objects each resting in the
+                # other's end slot would wait for each other until the end)
+                s = occ.free_slot_avoiding(rec, int(size[o]), reserved)
+            waited = t - t_sorted[e]
+            # first retry on the step grid; after a long wait at every (sparser) poll
+            retry = waited >= reorder_every or int(round(waited / step)) % retry_every == 0
+            if s < 0 and rel_sorted[e] and retry:
+                # the destination is full: bring a free destination of the same object forward
+                # (the multiset stays exact), by one swap or else a minimal reorder of the rest
                 s = _swap_for_free_slot(e, rel_pos[o], rec_sorted, occ, int(size[o]), int(home[o]))
                 if s >= 0:
                     stats["slot_swaps"] += 1
-                    rec = int(rec_sorted[e])
+                else:
+                    s = _reorder_for_free_slot(e, rel_pos[o], rec_sorted, occ, int(size[o]), int(last_rec[o]))
+                    stats["reorders"] += int(s >= 0)
             if s < 0:
-                if t + step - t_sorted[e] > max_wait or t + step >= horizon:
-                    # nowhere to wait any longer: substitute a free legal receptacle (counted;
-                    # the fairness report shows how many destinations differ)
-                    ob = profile.objects[o]
-                    prev_rec = int(last_rec[o])
-                    nxt_rec = _next_reloc_dest(queues[o], heads[o], rec_sorted, rel_sorted)
-                    for alt in ob.legal:
-                        if alt in (rec, prev_rec, nxt_rec):
-                            continue
-                        s = occ.free_slot(alt, int(size[o]))
-                        if s >= 0:
-                            rec_sorted[e] = alt
-                            stats["destination_substitutions"] += 1
-                            break
-                    if s < 0 and t - t_sorted[e] < 16 * max_wait and t + step < horizon:
-                        pass  # nothing free anywhere legal yet: keep waiting
-                    elif s < 0 and t + step >= horizon:
-                        # the world ends while it waits: its remaining changes fall off the end (counted)
-                        rest = queues[o][heads[o]:]
-                        dropped[rest] = True
-                        stats["dropped_at_horizon"] += len(rest)
-                        heads[o] = len(queues[o])
-                        continue
-                    elif s < 0:
-                        msg = describe("random control cannot place an object", record=ob.object_id,
-                                       expected="a free slot on a legal destination",
-                                       found=f"receptacle {space.receptacles[rec].receptacle_id} full for "
-                                             f"{max_wait:.0f} s from t={t_sorted[e]:.0f}, no legal alternative free")
-                        raise ConfigError(msg)
-            if s < 0:
+                # poll less often the longer it waits (a slot held for hours rarely frees within
+                # minutes): step, growing to an eighth of the wait, at most an hour
+                poll = max(step, min(waited / 8.0, HOUR))
+                if t + poll >= horizon:
+                    # the world ends while it waits: the object's remaining changes cannot be
+                    # placed; randomize() re-times this object's blocks (counted if it stays so)
+                    rest = queues[o][heads[o]:]
+                    dropped[rest] = True
+                    stats["dropped_at_horizon"] += len(rest)
+                    unplaced.add(o)
+                    heads[o] = len(queues[o])
+                    continue
                 if t == t_sorted[e]:
-                    full_at[space.receptacles[int(rec_sorted[e])].rclass] = full_at.get(space.receptacles[int(rec_sorted[e])].rclass, 0) + 1
-                heapq.heappush(heap, (t + step, e, o))
+                    cls = space.receptacles[int(rec_sorted[e])].rclass
+                    full_at[cls] = full_at.get(cls, 0) + 1
+                elif waited <= max_wait < waited + poll:
+                    stats["long_waits"] += 1
+                heapq.heappush(heap, (t + poll, e, o))
                 placed = False
             else:
                 occ.release(int(cur_slot[o]))
@@ -1333,10 +1515,13 @@ def randomize(routine: World, profile: HouseholdProfile, space: PlacementSpace, 
         if heads[o] < len(q):
             nxt_e = q[heads[o]]
             heapq.heappush(heap, (max(float(t_sorted[nxt_e]), t + 1.0), int(nxt_e), o))
-    resort = np.lexsort((np.arange(len(order)), final_t))
+    resort = np.lexsort((np.arange(n_all), final_t))
     resort = resort[~dropped[resort]]
     t_sorted, obj_sorted, rec_sorted, slots = final_t[resort], obj_sorted[resort], rec_sorted[resort], slots[resort]
     stats["postponed_seconds"] = round(stats["postponed_seconds"], 3)
+    stats["unplaced_objects"] = sorted(unplaced)
+    # for a repair: receptacles with a free slot for each stuck object in the end state
+    stuck = {o: [r for r in profile.objects[o].legal if occ.free_slot(r, int(size[o])) >= 0] for o in sorted(unplaced)}
     n_ev = len(t_sorted)
     events = EventLog(
         t=t_sorted, obj=obj_sorted, to_rec=rec_sorted, slot=slots,
@@ -1344,7 +1529,97 @@ def randomize(routine: World, profile: HouseholdProfile, space: PlacementSpace, 
         actor=np.full(n_ev, -1, dtype=np.int64),
         activity=np.full(n_ev, None, dtype=object),
         rule=np.full(n_ev, RULES.index("random_control"), dtype=np.int64))
-    return World("random", events, stats)
+    return World("random", events, stats), {"free_end": stuck, "dropped": dropped, "resort": resort}
+
+
+def _repair_pending(plan: dict[str, Any], rec: np.ndarray, world: World, info: dict[str, Any],
+                    profile: HouseholdProfile, space: PlacementSpace) -> bool:
+    """Some objects still wait when the world ends: their pending destinations were held for
+    the rest of the horizon (by objects resting there, or by a stable object at home in a
+    conflicting slot). For each pending destination ``v`` of such an object, swap it with an
+    earlier destination ``w`` of the same object, at the latest earlier move at which ``v``
+    had a free slot in the last placement, where ``w`` is free in the end state and the swap
+    keeps no move onto the current receptacle. The multiset is unchanged; the next placement
+    then visits ``v`` when it is free. ``rec`` is the last placement's realized arrangement,
+    repaired in place. Returns whether anything changed."""
+    dropped, resort, free_end = info["dropped"], info["resort"], info["free_end"]
+    home = plan["home"]
+    size = {o: profile.objects[o].size for o in free_end}
+    pending: dict[int, list[int]] = {}
+    done: dict[int, list[int]] = {}
+    for o in free_end:
+        pos = plan["rel_pos"][o]
+        done[o] = [int(p) for p in pos if not dropped[p]]
+        pending[o] = [int(p) for p in pos[:-1] if dropped[p]]  # the pinned last one is not swapped
+    want = {o: {int(rec[p]) for p in pending[o]} for o in free_end}
+    # replay the last placement: before each executed move of a stuck object, which of its
+    # pending destinations had a free slot then
+    occ = _Occupancy(space)
+    cur = [ob.home_slot for ob in profile.objects]
+    for ob in profile.objects:
+        occ.take(ob.home_slot, ob.index)
+    ev = world.events
+    free_at: dict[int, dict[int, set[int]]] = {o: {} for o in free_end}
+    done_set = {o: set(v) for o, v in done.items()}
+    for i in range(len(ev)):
+        o, p = int(ev.obj[i]), int(resort[i])
+        if o in free_end and p in done_set[o]:
+            free_at[o][p] = {v for v in want[o] if occ.free_slot(v, size[o]) >= 0}
+        if cur[o] >= 0:
+            occ.release(cur[o])
+        s = int(ev.slot[i])
+        if s >= 0:
+            occ.take(s, o)
+        cur[o] = s
+    changed = False
+    for o in free_end:
+        pos = [int(p) for p in plan["rel_pos"][o]]
+        index = {p: k for k, p in enumerate(pos)}
+        ok_end = set(free_end[o])
+
+        def val(k: int, pos: list[int] = pos, o: int = o) -> int:
+            return int(home[o]) if k < 0 else (int(rec[pos[k]]) if k < len(pos) else -2)
+
+        for q in pending[o]:
+            v, kq = int(rec[q]), index[q]
+            for p in reversed(done[o]):
+                kj = index[p]
+                w = int(rec[p])
+                if w == v or w not in ok_end or v not in free_at[o].get(p, ()):
+                    continue
+                if v in (val(kj - 1), val(kj + 1)) or w in (val(kq - 1), val(kq + 1)):
+                    continue
+                rec[p], rec[q] = v, w
+                changed = True
+                break
+    return changed
+
+
+def _pin_last(dest: np.ndarray, final: int, home: int) -> np.ndarray:
+    """``dest`` reordered minimally so that it ends with ``final`` (one of its values): the
+    latest occurrence of ``final`` that can move to the end, or else swap with the last
+    element, without creating a move onto the current receptacle; unchanged if none can."""
+    n = len(dest)
+    if n == 0 or int(dest[-1]) == final:
+        return dest
+    seq = [int(x) for x in dest]
+
+    def at(k: int) -> int:
+        return home if k < 0 else seq[k]
+
+    for j in range(n - 2, -1, -1):
+        if seq[j] != final:
+            continue
+        # move j to the end: j-1 and j+1 become neighbours (the old last is not final)
+        if at(j - 1) != seq[j + 1]:
+            return np.asarray(seq[:j] + seq[j + 1:] + [final], dtype=dest.dtype)
+        # swap j with the last: the old last lands between j-1 and j+1, final after n-2
+        last = seq[-1]
+        if at(j - 1) != last and (j + 1 == n - 1 or seq[j + 1] != last) and (j == n - 2 or seq[-2] != final):
+            out = list(seq)
+            out[j], out[-1] = last, final
+            return np.asarray(out, dtype=dest.dtype)
+    return dest
 
 
 def _legal_seq(dest: np.ndarray, home: int) -> np.ndarray:
@@ -1357,17 +1632,25 @@ def _arrangeable(counts: dict[int, int], prev: int) -> bool:
     m = sum(counts.values())
     if m == 0:
         return True
-    v, c = max(counts.items(), key=lambda kv: (kv[1], -kv[0]))
-    if c > (m + 1) // 2:
+    c = max(counts.values())
+    if 2 * c > m + 1:
         return False
-    return not (m % 2 == 1 and c == (m + 1) // 2 and v == prev)
+    # with m odd and c = (m + 1) / 2 that value (the only one with c) must come first
+    return not (m % 2 == 1 and 2 * c == m + 1 and counts.get(prev, 0) == c)
 
 
 def _weighted_pick(cands: list[int], counts: dict[int, int], g: np.random.Generator) -> int:
+    """One of ``cands`` with probability proportional to its count (one uniform draw)."""
     if len(cands) == 1:
         return cands[0]
-    w = np.array([counts[v] for v in cands], dtype=float)
-    return cands[int(g.choice(len(cands), p=w / w.sum()))]
+    total = sum(counts[v] for v in cands)
+    u = g.random() * total
+    acc = 0.0
+    for v in cands:
+        acc += counts[v]
+        if u < acc:
+            return v
+    return cands[-1]
 
 
 def _repair(dest: np.ndarray, home: int, g: np.random.Generator, rounds: int = 0) -> np.ndarray:
@@ -1418,18 +1701,21 @@ def _arrange_grouped(dest: np.ndarray, grp: np.ndarray, home: int, g: np.random.
         tot[v] = tot.get(v, 0) + 1
     out = np.empty(len(dest), dtype=np.int64)
     prev, borrows = home, 0
+    m = len(dest)
     for k in range(len(dest)):
         gk = int(grp[k])
         pick = None
+        # the rest stays orderable after any choice v != prev, except when m is odd and one
+        # value holds (m + 1) / 2 of the rest: then that value is forced (it is never prev)
+        c = max(tot.values())
+        forced = None
+        if m % 2 == 1 and 2 * c == m + 1:
+            forced = next(v for v in sorted(tot) if tot[v] == c)
         for src in (gk, 1 - gk):
-            cands = []
-            for v in sorted(rem[src]):
-                if rem[src][v] == 0 or v == prev:
-                    continue
-                tot[v] -= 1
-                if _arrangeable(tot, v):
-                    cands.append(v)
-                tot[v] += 1
+            if forced is not None:
+                cands = [forced] if rem[src].get(forced, 0) > 0 else []
+            else:
+                cands = [v for v in sorted(rem[src]) if rem[src][v] > 0 and v != prev]
             if cands:
                 pick = (src, _weighted_pick(cands, rem[src], g))
                 break
@@ -1439,6 +1725,7 @@ def _arrange_grouped(dest: np.ndarray, grp: np.ndarray, home: int, g: np.random.
         borrows += int(src != gk)
         rem[src][v] -= 1
         tot[v] -= 1
+        m -= 1
         out[k] = v
         prev = v
     return out, borrows
@@ -1464,7 +1751,8 @@ def _match_within(seqs: dict[int, np.ndarray], rec: np.ndarray, home: np.ndarray
         o = objs[int(picks_o[k])]
         sq, gr = seq[o], grp[o]
         n = len(sq) - 1
-        i, j = 1 + int(uni[k, 0] * n), 1 + int(uni[k, 1] * n)
+        # positions 1 .. n-1: the last destination stays pinned (see _pin_last)
+        i, j = 1 + int(uni[k, 0] * (n - 1)), 1 + int(uni[k, 1] * (n - 1))
         if i == j or sq[i] == sq[j] or gr[i] != gr[j]:
             continue
         if i > j:
@@ -1483,12 +1771,67 @@ def _match_within(seqs: dict[int, np.ndarray], rec: np.ndarray, home: np.ndarray
     return within
 
 
-def _next_reloc_dest(q: list[int], head: int, rec: np.ndarray, rel: np.ndarray) -> int:
-    """Destination of the object's next relocation after its queue head (-2 if none)."""
-    for e in q[head + 1:]:
-        if rel[e]:
-            return int(rec[e])
-    return -2
+def _reorder_for_free_slot(e: int, pos: np.ndarray, rec: np.ndarray, occ: _Occupancy, size: int,
+                           prev: int) -> int:
+    """The destination of event e is full now and no single swap helps: reorder the object's
+    remaining relocation destinations (``pos``: its relocation events in order; e is one of
+    them) so that the first one is free now, keeping the multiset exactly.
+
+    The first destination ``v`` is the earliest later destination that is free now, differs
+    from the current receptacle ``prev`` and leaves a remainder that can still be ordered
+    without a move onto the current receptacle; the remainder keeps its original order
+    wherever that is legal (greedy: at each position the earliest remaining destination
+    that differs from the one before and keeps the rest orderable). Returns the slot or -1.
+    """
+    ke = int(np.searchsorted(pos, e))
+    # the object's last destination stays last (it is pinned to the routine world's end state)
+    suffix = [int(x) for x in rec[pos[ke:-1]]]
+    final = int(rec[pos[-1]])
+    if len(suffix) < 2:
+        return -1
+    cur = suffix[0]
+    counts: dict[int, int] = {}
+    for v in suffix:
+        counts[v] = counts.get(v, 0) + 1
+    # cheap test first: is any other destination of the rest free now?
+    if not any(v != cur and v != prev and occ.free_slot(v, size) >= 0 for v in counts):
+        return -1
+    tried: set[int] = set()
+    for k in range(1, len(suffix)):
+        v = suffix[k]
+        if v in tried or v == cur or v == prev:
+            continue
+        tried.add(v)
+        s = occ.free_slot(v, size)
+        if s < 0:
+            continue
+        counts[v] -= 1
+        if not _arrangeable(counts, v):
+            counts[v] += 1
+            continue
+        rest = suffix[:k] + suffix[k + 1:]
+        out, last = [v], v
+        while rest:
+            for i in range(len(rest)):
+                x = rest[i]
+                if x == last:
+                    continue
+                counts[x] -= 1
+                if _arrangeable(counts, x):
+                    break
+                counts[x] += 1
+            else:  # cannot happen: the remainder was checked orderable
+                return -1
+            out.append(rest.pop(i))
+            last = x
+        counts = {x: 0 for x in counts}
+        if out[-1] == final:  # would end with a move onto the current receptacle
+            for x in suffix:
+                counts[x] += 1
+            continue
+        rec[pos[ke:-1]] = out
+        return s
+    return -1
 
 
 def _swap_for_free_slot(e: int, pos: np.ndarray, rec: np.ndarray, occ: _Occupancy, size: int, home: int) -> int:
@@ -1502,7 +1845,7 @@ def _swap_for_free_slot(e: int, pos: np.ndarray, rec: np.ndarray, occ: _Occupanc
         return home if k < 0 else int(rec[pos[k]])
 
     cur = int(rec[e])
-    for kk in range(ke + 1, n):
+    for kk in range(ke + 1, n - 1):  # the last destination stays pinned
         cand = int(rec[pos[kk]])
         if cand == cur:
             continue

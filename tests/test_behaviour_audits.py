@@ -86,6 +86,26 @@ def test_mobility_rule_runs_and_reports_per_regime(paired):
     f = B.mobility_features(paired, "routine", (0, DAYS - 1))
     reg = np.array([o.regime for o in paired.profile.objects])
     assert f["r_move"][reg == "stable"].mean() < f["r_move"][reg == "personal"].mean()
+    # chain steps happen at activity boundaries; personal drops/returns and irregular moves mostly not
+    g = {r: f["G_act"][reg == r].mean() for r in ("routine", "personal", "irregular")}
+    assert g["routine"] > g["personal"] + 0.2 and g["personal"] > g["irregular"], g
+    assert row["value"] >= float(B.definitions()["audit_regime_recovery_min"]), row
+
+
+def test_mobility_rule_thresholds_fit_on_windows_of_the_evaluation_length():
+    wins = B._train_windows((0, 79), 10)
+    assert [w for w, _ in wins] == [(40, 49), (50, 59), (60, 69), (70, 79)]
+    assert [ref for _, ref in wins] == [(0, 39), (0, 49), (0, 59), (0, 69)]
+
+
+def test_activity_lock_gain_is_zero_for_moves_at_random_times(paired):
+    """Shifting every routine move 30 min off its activity boundary removes the locking."""
+    pw = copy.copy(paired)
+    ev = paired.worlds["routine"].events
+    pw.worlds = {"routine": W.World("routine", replace(ev, t=ev.t + 1800.0), {})}
+    f = B.mobility_features(pw, "routine", (0, DAYS - 2))
+    reg = np.array([o.regime for o in paired.profile.objects])
+    assert abs(f["G_act"][reg == "routine"].mean()) < 0.15
 
 
 def test_regime_coverage(paired):
@@ -113,6 +133,21 @@ def test_audit_rows_fit_the_audit_schema(paired):
     table = schemas.table_from_rows("audit_result", rows)
     schemas.check_table("audit_result", table)
     assert table.num_rows == len(rows)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("scene", "seed"), [(None, None), (None, 11), ("evo-house-000", None)])
+def test_mobility_rule_recovers_regimes_on_real_houses(scene, seed):
+    """Paper B.4 on the real default house (default seed) and two more households, 90 days,
+    priors fitted from the real sources: thresholds frozen on train days, >= the bound."""
+    from evoworld_build import params
+
+    seed = int(seed if seed is not None else params.value("build/default", "dev_root_seed"))
+    inp = H.load_inputs(scene, None)
+    prof = H.draw_household(inp.priors, inp.space, root_seed=seed, scene_id=inp.scene_id)
+    pw = W.generate(prof, inp.space, inp.priors, root_seed=seed, days=90)
+    row = B.mobility_rule(pw)[0]
+    assert row["passed"] and row["value"] >= float(B.definitions()["audit_regime_recovery_min"]), row
 
 
 @pytest.mark.slow

@@ -67,10 +67,36 @@ def test_random_control_keeps_moves_and_destinations(paired):
     f = R.fairness(paired)
     assert f["objects_with_equal_moves"] == f["objects"]
     assert f["objects_with_equal_state_changes"] == f["objects"]
-    subs = paired.worlds["random"].stats["destination_substitutions"]
-    assert f["destination_differences"] <= 2 * subs
+    # destinations are never substituted: every object's destination multiset is exactly the routine one
+    assert f["objects_with_equal_destination_multiset"] == f["objects"] and f["destination_differences"] == 0
+    assert paired.worlds["random"].stats["dropped_at_horizon"] == 0
     ev = paired.worlds["random"].events
     assert (ev.actor == -1).all() and set(ev.cause.tolist()) == {W.CAUSES.index("random_control")}
+
+
+def test_random_control_records_what_cannot_be_placed(setup, monkeypatch):
+    """A receptacle that never has room (all its slots held for the whole horizon) cannot
+    be visited: the random control must not abort; it keeps every other object's moves and
+    records the unplaced changes (the fairness report shows them)."""
+    space, pri, prof = setup
+    days = 7
+    routine = W.generate(prof, space, pri, root_seed=42, days=days).worlds["routine"]
+    ev = routine.events
+    full = int(np.bincount(ev.to_rec[ev.to_rec >= 0]).argmax())  # the busiest receptacle
+    orig_free, orig_avoid, orig_slot = W._Occupancy.free_slot, W._Occupancy.free_slot_avoiding, W._Occupancy.slot_free
+    monkeypatch.setattr(W._Occupancy, "free_slot", lambda self, r, z: -1 if r == full else orig_free(self, r, z))
+    monkeypatch.setattr(W._Occupancy, "free_slot_avoiding",
+                        lambda self, r, z, res: -1 if r == full else orig_avoid(self, r, z, res))
+    monkeypatch.setattr(W._Occupancy, "slot_free",
+                        lambda self, s: False if int(space.slot_rec[s]) == full else orig_slot(self, s))
+    rnd = W.randomize(routine, prof, space, root_seed=42, days=days)
+    st = rnd.stats
+    assert st["dropped_at_horizon"] > 0 and st["unplaced_objects"], st
+    visits = {int(o) for o in ev.obj[ev.to_rec == full]}
+    assert set(st["unplaced_objects"]) <= visits
+    home = np.array([o.home_rec for o in prof.objects], dtype=np.int64)
+    moved_in = W.relocation_mask(rnd.events, home) & (rnd.events.to_rec == full)
+    assert not moved_in.any()  # put-backs of objects already resting there are not moves
 
 
 def test_tables_match_their_schemas(paired):
@@ -96,7 +122,7 @@ def test_changing_a_prior_changes_the_worlds(setup):
     space, pri, prof = setup
     base = W.generate(prof, space, pri, root_seed=42, days=7)
     for name, value in (("toilet.rate_per_day", 9.0), ("irregular.rate_per_day", 3.0), ("meal.dinner_hour", [21.0, 0.5]),
-                        ("personal.use_scale", 0.3)):
+                        ("personal.use_scale", 0.3), ("activity.successor", {"dressing": {"reading": 1.0}})):
         changed_pri = pri.with_value(name, value)
         # use_scale enters the household profile (the owners' trigger table), so redraw it
         p2 = H.draw_household(changed_pri, space, root_seed=42, n_residents=2) if name == "personal.use_scale" else prof
@@ -109,6 +135,37 @@ def test_changing_a_prior_changes_the_worlds(setup):
     # and a profile prior changes the household itself
     other = H.draw_household(pri.with_value("orderliness.beta", [1.0, 9.0]), space, root_seed=42, n_residents=2)
     assert other.orderliness != prof.orderliness
+
+
+def test_free_time_router_follows_the_successor_prior(setup):
+    """The activity state machine reads the measured successor statistics: a prior that sends
+    every free-time activity to reading makes reading follow them far more often."""
+    space, pri, prof = setup
+
+    def follow_share(priors):
+        acts, _, _ = W.simulate_residents(prof, space, priors, root_seed=42, days=14)
+        hits = total = 0
+        for r in range(len(prof.residents)):
+            seq = acts.activity[acts.resident == r]
+            for a, b in zip(seq[:-1], seq[1:], strict=True):
+                if a in ("watching_tv", "relaxing", "using_computer"):
+                    total += 1
+                    hits += b == "reading"
+        return hits / max(1, total)
+
+    to_reading = {a: {"reading": 1.0} for a in ("watching_tv", "relaxing", "using_computer")}
+    base = follow_share(pri.with_value("activity.successor", {}))
+    steered = follow_share(pri.with_value("activity.successor", to_reading).with_value("activity.successor_weight", 0.9))
+    assert steered > base + 0.3, (base, steered)
+
+
+def test_router_mixes_successor_and_hourly_propensity():
+    names = ["a", "b", "c"]
+    pi = np.array([1.0, 1.0, 2.0])
+    assert np.allclose(W._route(pi, names, None, 0.6), pi / pi.sum())
+    assert np.allclose(W._route(pi, names, {"z": 1.0}, 0.6), pi / pi.sum())  # nothing measured among names
+    p = W._route(pi, names, {"b": 3.0, "z": 5.0}, 0.6)
+    assert np.allclose(p, 0.6 * np.array([0, 1, 0]) + 0.4 * pi / pi.sum())
 
 
 def test_behaviour_shift_keeps_training_days(setup, paired):
@@ -152,8 +209,35 @@ def test_real_default_house_meets_the_paper_statistics(real_paired):
 
 @pytest.mark.slow
 def test_real_default_house_fairness(real_paired):
+    """Default house, default seed, 90 days: same moves and exactly the same destination
+    multiset per object, dwell and visible changes within the tolerance, no collisions."""
     f = R.fairness(real_paired)
     assert f["objects_with_equal_moves"] == f["objects"]
+    assert f["objects_with_equal_destination_multiset"] == f["objects"], f["random_control"]
+    assert f["destination_differences"] == 0 and f["ok"]
     assert f["dwell"]["ok"] and f["visible"]["ok"], (f["dwell"], f["visible"])
-    total = R.realized_stats(real_paired, "routine")["relocations"]
-    assert f["destination_differences"] <= 0.01 * total
+    assert R.collisions(real_paired, "random") == {"initial": 0, "during": 0, "terminal": 0, "wrong_slot": 0}
+
+
+def _exact_random_control(pw):
+    f = R.fairness(pw)
+    st = pw.worlds["random"].stats
+    assert f["objects_with_equal_moves"] == f["objects"], st
+    assert f["objects_with_equal_destination_multiset"] == f["objects"] and f["destination_differences"] == 0, st
+    assert st["dropped_at_horizon"] == 0 and not st["unplaced_objects"], st
+    assert R.collisions(pw, "random") == {"initial": 0, "during": 0, "terminal": 0, "wrong_slot": 0}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("scene", "seed", "days"), [
+    (None, 11, 90),              # default house, another seed
+    ("evo-house-000", None, 90),  # another house, default seed
+    (None, None, 30), (None, 1, 30), (None, 3, 30), ("evo-house-000", 5, 30),  # days=30 used to abort
+])
+def test_real_random_control_is_exact(scene, seed, days):
+    from evoworld_build import params
+
+    seed = int(seed if seed is not None else params.value("build/default", "dev_root_seed"))
+    inp = H.load_inputs(scene, None)
+    prof = H.draw_household(inp.priors, inp.space, root_seed=seed, scene_id=inp.scene_id)
+    _exact_random_control(W.generate(prof, inp.space, inp.priors, root_seed=seed, days=days))
