@@ -11,6 +11,12 @@ Prints, for one run on this machine:
   rows per second.
 
 Usage: ``python benchmarks/patrol.py [--days 90] [--index-dir DIR] [--repeat 1]``
+
+``--stages OUT/<scene>/stages`` instead times the build's own patrol stage inputs (its scene
+index, household, worlds and resident stays): :func:`patrol.patrol_worlds` as the build runs
+it (the three worlds in parallel workers; ``--workers 1`` in turn), printing wall time,
+CPU time (this process plus its workers) and a content digest of each world's object rows
+(the columns of observation schema 1.0, activity rows left out), for before/after checks.
 """
 
 from __future__ import annotations
@@ -35,13 +41,66 @@ def load_index(folder: Path) -> tuple[replay.SceneIndex, float]:
     return index, time.perf_counter() - t0
 
 
+OBJECT_COLUMNS = ("evidence_id", "household_id", "t", "object_id", "state_id", "outcome", "confidence", "coverage",
+                  "new_coverage", "camera_pose", "source", "frame_id", "world_id", "true_visible_fraction")
+
+
+def object_rows_digest(private) -> str:
+    """sha256 (16 hex) of a private observation table's object rows in schema-1.0 columns."""
+    import hashlib
+
+    import pyarrow as pa
+    import pyarrow.compute as pc
+
+    t = private.filter(pc.not_equal(private["outcome"], "activity"))
+    t = pa.table({c: t[c].combine_chunks() for c in OBJECT_COLUMNS})
+    sink = pa.BufferOutputStream()
+    with pa.ipc.new_stream(sink, t.schema) as w:
+        w.write_table(t)
+    return hashlib.sha256(sink.getvalue().to_pybytes()).hexdigest()[:16]
+
+
+def bench_stages(stages: Path, days: int, workers: int | None) -> None:
+    import resource
+
+    from evoworld_build import parquet_io
+
+    seed = params.value("build/default", "dev_root_seed")
+    index = replay.SceneIndex.load(stages / "scene_index" / "index")
+    wf = stages / "worlds"
+    profile = parquet_io.read_json(wf / "household_profile.json", schema="household_profile")
+    ids = parquet_io.read_json(wf / "world_ids.json")
+    stays = parquet_io.read_table(wf / "residents.parquet", schema="resident_event")
+    timelines = {v: WorldTimeline.from_profile(index, profile, parquet_io.read_table(
+        wf / "worlds" / f"{v}.parquet", schema="world_event")) for v in worlds.VARIANTS}
+    ru = lambda who: resource.getrusage(who)  # noqa: E731
+    c0 = ru(resource.RUSAGE_SELF), ru(resource.RUSAGE_CHILDREN)
+    w0 = time.perf_counter()
+    res = patrol.patrol_worlds(index, timelines, root_seed=seed, world_ids=ids, household_id=profile["household_id"],
+                               days=days, residents=stays, workers=workers)
+    wall = time.perf_counter() - w0
+    c1 = ru(resource.RUSAGE_SELF), ru(resource.RUSAGE_CHILDREN)
+    cpu = sum((b.ru_utime + b.ru_stime) - (a.ru_utime + a.ru_stime) for a, b in zip(c0, c1, strict=True))
+    print(f"patrol stage ({len(res)} worlds x {days} days, workers={workers or 'auto'}): {wall:.2f} s wall, "
+          f"{cpu:.2f} s cpu (process + workers)")
+    for v, r in res.items():
+        s = r.stats
+        print(f"{v:8s} {s['views']} views, {s['rows']} rows ({s['activity']} activity), "
+              f"object rows digest {object_rows_digest(r.private)}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--days", type=int, default=params.value("build/default", "days"))
+    ap.add_argument("--stages", type=Path, default=None, help="a build's OUT/<scene>/stages folder")
+    ap.add_argument("--workers", type=int, default=None)
     ap.add_argument("--index-dir", type=Path,
                     default=config.cache_dir() / "bench" / f"{catalog.default_scene_id()}-index")
     ap.add_argument("--repeat", type=int, default=1)
     args = ap.parse_args()
+    if args.stages is not None:
+        bench_stages(args.stages, args.days, args.workers)
+        return
     seed = params.value("build/default", "dev_root_seed")
 
     index, t_index = load_index(args.index_dir)

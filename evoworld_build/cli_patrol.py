@@ -6,11 +6,9 @@ A thin wrapper over :func:`evoworld_build.patrol.patrol_world`. The lead attache
 
 from __future__ import annotations
 
-import io
 from pathlib import Path
 
 import click
-import numpy as np
 
 from .errors import UsageError
 
@@ -35,8 +33,9 @@ def patrol_group() -> None:
               help="Root seed (default: the development seed of manifests/build/default.json).")
 @click.option("--days", type=int, default=None, help="Horizon in days (default: the build manifest's 90).")
 @click.option("--frame-every", type=int, default=0, show_default=True,
-              help="Render a depth frame (public/frames/<frame_id>.npz) and its instance segmentation "
-                   "(private/frames/<frame_id>.npz) at every N-th view; 0 renders none.")
+              help="Render a depth frame with the detector's instance masks (public/frames/<frame_id>.npz) "
+                   "and the ground-truth instance segmentation (private/frames/<frame_id>.npz) at every "
+                   "N-th view; 0 renders none.")
 @click.option("--frame-size", default="160x120", show_default=True, help="Frame width x height in pixels.")
 def run_command(index_dir: Path, profile_path: Path, events_path: Path | None, out_dir: Path, world_id: str | None,
                 root_seed: int | None, days: int | None, frame_every: int, frame_size: str) -> None:
@@ -74,20 +73,9 @@ def run_command(index_dir: Path, profile_path: Path, events_path: Path | None, o
     write_table(result.private, out_dir / "private" / "observations.parquet", schema="observation", tree="private")
     atomic_write_json(out_dir / "public" / "patrol_routes.json", {"schedule": result.schedule.tolist(),
                                                                    "routes": result.routes_table().to_dict("records")})
-    for fr in result.frames:
-        _write_npz(out_dir / "public" / "frames" / f"{fr.frame_id}.npz", depth=fr.frame.depth,
-                   pose=np.asarray(fr.pose, dtype=np.float64), t=np.array([fr.t]))
-        _write_npz(out_dir / "private" / "frames" / f"{fr.frame_id}.npz", instance=fr.frame.instance,
-                   labels=np.array(fr.frame.labels, dtype=str))
+    patrol.write_frames(result.frames, out_dir / "public" / "frames", out_dir / "private" / "frames")
     s = result.stats
     click.echo(f"patrolled {days} days: {s['patrols']} patrols, {s['views']} views, {s['rows']} rows "
                f"({s['seen']} seen, {s['notseen']} notseen; {s['false_alarms']} false alarms, {s['misses']} misses)"
                + (f", {len(result.frames)} frames" if result.frames else ""))
 
-
-def _write_npz(path: Path, **arrays: np.ndarray) -> None:
-    from .parquet_io import atomic_write_bytes
-
-    buf = io.BytesIO()
-    np.savez_compressed(buf, **arrays)  # fixed zip timestamps: deterministic bytes
-    atomic_write_bytes(path, buf.getvalue())

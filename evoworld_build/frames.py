@@ -21,11 +21,13 @@ from .visibility import SceneRaycaster, camera_axes
 
 @dataclass(frozen=True)
 class Frame:
-    """``depth`` (h, w) float32 metres; ``instance`` (h, w) int32; ``labels[i]`` names instance i."""
+    """``depth`` (h, w) float32 metres; ``instance`` (h, w) int32; ``labels[i]`` names instance i;
+    the first ``n_scene`` labels are the scene's parts, the rest the ``extra`` meshes."""
 
     depth: np.ndarray
     instance: np.ndarray
     labels: tuple[str, ...]
+    n_scene: int = 0
 
 
 def pixel_rays(pose: np.ndarray, width: int, height: int, hfov_deg: float) -> tuple[np.ndarray, np.ndarray]:
@@ -54,6 +56,7 @@ def render(rc: SceneRaycaster, pose: np.ndarray, width: int, height: int, hfov_d
     hit = rc.cast(origins, dirs)
     t, inst = hit["t"].astype(np.float64), hit["part"].astype(np.int32)
     labels = list(rc.names)
+    n_scene = len(labels)
     if extra:
         other = SceneRaycaster.from_parts(extra, ray_batch=rc.ray_batch)
         h2 = other.cast(origins, dirs)
@@ -64,4 +67,4 @@ def render(rc: SceneRaycaster, pose: np.ndarray, width: int, height: int, hfov_d
     depth = t * (dirs @ fwd)
     valid = np.isfinite(depth) & (depth >= depth_min) & (depth <= depth_max)
     depth = np.where(valid, depth, 0.0).astype(np.float32).reshape(height, width)
-    return Frame(depth=depth, instance=inst.reshape(height, width), labels=tuple(labels))
+    return Frame(depth=depth, instance=inst.reshape(height, width), labels=tuple(labels), n_scene=n_scene)

@@ -91,6 +91,10 @@ class DetectorParams:
     confidence_noise_sd: float
     min_report_coverage: float
     public_visible_fraction_full: float
+    person_recall: float
+    person_body_heights_m: tuple[float, ...]
+    person_false_alarm_rate: float
+    activity_confusion_rate: float
 
     @classmethod
     def from_manifest(cls, overrides: Mapping[str, Any] | None = None) -> DetectorParams:
@@ -102,6 +106,7 @@ class DetectorParams:
                 raise ConfigError(msg)
             vals[k] = v
         vals["false_alarm_confidence"] = tuple(float(x) for x in vals["false_alarm_confidence"])
+        vals["person_body_heights_m"] = tuple(float(x) for x in vals["person_body_heights_m"])
         return cls(**vals)
 
     def recall_for(self, category: str) -> float:
@@ -146,6 +151,28 @@ def expected_detection(coverage: np.ndarray, range_m: np.ndarray, angle_cos: np.
     """
     vis = np.asarray(coverage, dtype=np.float64) * p.public_visible_fraction_full
     return detection_probability(vis, range_m, angle_cos, recall, p)
+
+
+def view_streams(root_seed: int):
+    """``key -> rng(root_seed, key)`` for one-string keys, with the root's seed words computed
+    once (a patrol creates one generator per view, tens of thousands per world).
+
+    Equal to :func:`evoworld_build.seeding.rng` by construction (same entropy words:
+    :func:`~evoworld_build.seeding.key_to_words` of the root, then of the string key).
+    """
+    import hashlib
+    import struct
+
+    from .seeding import key_to_words
+
+    root = key_to_words(root_seed)
+    unpack = struct.Struct(">8I").unpack
+
+    def streams(key: str) -> np.random.Generator:
+        words = unpack(hashlib.sha256(key.encode("utf-8")).digest())
+        return np.random.Generator(np.random.PCG64(np.random.SeedSequence([*root, 1, *words])))
+
+    return streams
 
 
 # ---------------------------------------------------------------------------------------
@@ -544,8 +571,9 @@ class ObservationModel:
         u = np.empty((n_v, n_s))
         z = np.empty((n_v, n_s))
         gens, n_fa = [], []
+        streams = view_streams(root_seed)
         for v, key in enumerate(view_keys):
-            g = rng(root_seed, f"observation|{stream_key}|{key}")
+            g = streams(f"observation|{stream_key}|{key}")
             u[v] = g.random(n_s)
             z[v] = g.standard_normal(n_s)
             n_fa.append(g.poisson(consts[v][2] * n_o))
@@ -637,3 +665,277 @@ class ObservationModel:
         """Public confidence of notseen reports at kept receptacles ``rec`` (k,) for objects of ``recall`` (k,)
         (:func:`expected_detection`, which is linear in the recall)."""
         return np.asarray(recall, dtype=np.float64) * self._detector_view(geom)[3][np.asarray(rec, dtype=np.int64)]
+
+
+# ---------------------------------------------------------------------------------------
+# Residents: activity evidence
+# ---------------------------------------------------------------------------------------
+
+#: ``outcome`` of an activity evidence row: a resident was reported doing ``activity``.
+ACTIVITY = "activity"
+OUTSIDE = "outside"  # region of a stay away from home (never observable)
+#: Activity terms no camera in the home can report (the resident is not there).
+UNOBSERVABLE_ACTIVITIES = frozenset({"away"})
+
+
+def observable_activities() -> tuple[str, ...]:
+    """Terms of the normalized activity ontology (``manifests/vocab/activities.tsv``) a
+    camera can report, in file order (every term but :data:`UNOBSERVABLE_ACTIVITIES`)."""
+    from .config import MANIFESTS_DIR
+
+    rows = manifest_params.read_tsv(MANIFESTS_DIR / "vocab" / "activities.tsv", ("term", "description"),
+                                    what="activity vocabulary")
+    return tuple(r["term"] for _, r in rows if r["term"] not in UNOBSERVABLE_ACTIVITIES)
+
+
+def resident_entity_id(root_seed: int, household_id: str, resident_id: str) -> str:
+    """Opaque public id of a resident as the robot's person tracker names it (``rs_...``).
+
+    A keyed hash of the private resident id: stable over the 90 days and the paired worlds
+    (the same people live in them), unlinkable to the private id without the root seed.
+    """
+    return opaque_id(id_secret(root_seed), household_id, "resident-entity", resident_id, prefix="rs_")
+
+
+def _unit_hash(secret: bytes, key: str) -> float:
+    """A uniform in [0, 1) keyed by ``secret`` and ``key`` (cheap per-view gate)."""
+    import hashlib
+
+    h = hashlib.blake2b(key.encode(), key=secret[:64], digest_size=8).digest()
+    return int.from_bytes(h, "little") / 2.0 ** 64
+
+
+class ResidentTimeline:
+    """Private: where every resident is and what they do, over time (``resident_event`` stays).
+
+    During a stay the resident is at one *anchor* of the stay's region: a navigable position
+    next to furniture of that region (the floor point under a kept inspection viewpoint of
+    one of its receptacles), drawn per stay: draw ``stay_index`` of
+    ``rng(root_seed, "resident-anchor", household_id, resident_id).integers(0, 2**62, n)``
+    modulo the region's anchor count.
+    Stays ``outside`` and stays in regions without anchors are not observable.
+
+    Attributes: ``resident_ids`` (n,) private ids, sorted; ``entity_ids`` (n,) their public
+    ids (:func:`resident_entity_id`); ``anchors`` (A, 3) floor points; ``anchor_region`` (A,);
+    per resident ``start``/``end`` (s), ``region``, ``activity``, ``anchor`` (-1 = none).
+    """
+
+    def __init__(self, resident_ids: Sequence[str], entity_ids: Sequence[str], anchors: np.ndarray,
+                 anchor_region: Sequence[str], stays: list[dict[str, np.ndarray]]) -> None:
+        self.resident_ids = tuple(resident_ids)
+        self.entity_ids = tuple(entity_ids)
+        self.anchors = np.asarray(anchors, dtype=np.float64).reshape(-1, 3)
+        self.anchor_region = tuple(anchor_region)
+        self.stays = stays
+
+    def __len__(self) -> int:
+        return len(self.resident_ids)
+
+    @staticmethod
+    def anchor_points(index: SceneIndex) -> tuple[np.ndarray, tuple[str, ...]]:
+        """(A, 3) anchor floor points and their regions, from the kept viewpoints (public scene data)."""
+        vp = index.viewpoints
+        rec_region = dict(zip(index.receptacles.receptacle_id, index.receptacles.region_id, strict=True))
+        rows = sorted((str(rec_region.get(r) or ""), str(v), float(x), float(y), float(z))
+                      for v, r, x, y, z in zip(vp.viewpoint_id, vp.receptacle_id, vp.x, vp.y, vp.z, strict=True))
+        rows = [r for r in rows if r[0]]
+        pts = np.array([[x, y, z - index.params.camera_height_m] for _, _, x, y, z in rows]).reshape(-1, 3)
+        return pts, tuple(r[0] for r in rows)
+
+    @classmethod
+    def from_table(cls, index: SceneIndex, residents: pa.Table | None, *, root_seed: int, household_id: str,
+                   where: str = "residents") -> ResidentTimeline:
+        """Build from a ``resident_event`` table (None or empty: a household nobody is seen in)."""
+        anchors, anchor_region = cls.anchor_points(index)
+        by_region: dict[str, np.ndarray] = {}
+        for k, r in enumerate(anchor_region):
+            by_region.setdefault(r, []).append(k)
+        by_region = {r: np.asarray(v, dtype=np.int64) for r, v in by_region.items()}
+        if residents is None or residents.num_rows == 0:
+            return cls((), (), anchors, anchor_region, [])
+        need = ("resident_id", "stay_index", "t_start", "t_end", "region_id", "activity")
+        missing = [c for c in need if c not in residents.column_names]
+        if missing:
+            msg = describe("resident stays lack columns", file=where, field=missing[0],
+                           expected=list(need), found=residents.column_names)
+            raise SchemaError(msg)
+        cols = {c: residents[c].to_pylist() for c in need}
+        ids = sorted(set(cols["resident_id"]))
+        stays = []
+        for rid in ids:
+            idx = [i for i, x in enumerate(cols["resident_id"]) if x == rid]
+            idx.sort(key=lambda i: (cols["t_start"][i], cols["stay_index"][i]))
+            start = np.array([cols["t_start"][i] for i in idx], dtype=np.float64)
+            end = np.array([cols["t_end"][i] for i in idx], dtype=np.float64)
+            if np.any(end < start) or np.any(start[1:] < end[:-1] - 1e-6):
+                k = int(np.flatnonzero((end < start) | np.r_[start[1:] < end[:-1] - 1e-6, False])[0])
+                msg = describe("resident stays overlap or run backwards", file=where, record=f"{rid} stay {k}",
+                               expected="t_start <= t_end and stays in sequence", found=(start[k], end[k]))
+                raise SchemaError(msg)
+            region = np.array([cols["region_id"][i] for i in idx], dtype=object)
+            anchor = np.full(len(idx), -1, dtype=np.int64)
+            stay_no = [int(cols["stay_index"][i]) for i in idx]
+            draws = rng(root_seed, "resident-anchor", household_id, rid).integers(0, 2 ** 62, max(stay_no, default=-1) + 1)
+            for j, k in enumerate(stay_no):
+                cand = by_region.get(str(region[j]))
+                if region[j] != OUTSIDE and cand is not None:
+                    anchor[j] = cand[int(draws[k]) % len(cand)]
+            stays.append({"start": start, "end": end, "region": region, "anchor": anchor,
+                          "activity": np.array([cols["activity"][i] for i in idx], dtype=object)})
+        entity = [resident_entity_id(root_seed, household_id, r) for r in ids]
+        return cls(ids, entity, anchors, anchor_region, stays)
+
+    def present(self, t: np.ndarray) -> list[list[tuple[int, int]]]:
+        """Per time of ``t`` (k,), the observable ``(resident, stay)`` pairs at home then."""
+        t = np.asarray(t, dtype=np.float64)
+        out: list[list[tuple[int, int]]] = [[] for _ in range(len(t))]
+        for r, st in enumerate(self.stays):
+            j = np.searchsorted(st["start"], t, side="right") - 1
+            ok = j >= 0
+            jj = np.where(ok, j, 0)
+            ok &= (t < st["end"][jj]) & (st["anchor"][jj] >= 0)
+            for k in np.flatnonzero(ok).tolist():
+                out[k].append((r, int(jj[k])))
+        return out
+
+
+@dataclass(frozen=True)
+class ActivityReports:
+    """The detector's resident reports of one view: ``resident`` (k,) index, ``region`` (k,)
+    region id, ``activity`` (k,) reported label, ``confidence`` (k,); private truth:
+    ``true_vis`` (k,) the resident's visible fraction (0 for a false alarm)."""
+
+    resident: np.ndarray
+    region: np.ndarray
+    activity: np.ndarray
+    confidence: np.ndarray
+    true_vis: np.ndarray
+
+    @classmethod
+    def empty(cls) -> ActivityReports:
+        """The (shared, read-only) report of a view that saw nobody."""
+        return _NO_REPORTS
+
+    def __len__(self) -> int:
+        return len(self.resident)
+
+
+_NO_REPORTS = ActivityReports(np.zeros(0, dtype=np.int64), np.zeros(0, dtype=object), np.zeros(0, dtype=object),
+                              np.zeros(0), np.zeros(0))
+
+
+class ResidentDetector:
+    """The observation model's person detector: who is seen doing what from a view.
+
+    Same detector form as for objects (:func:`detection_probability`: recall x visibility
+    logistic x range x angle factors) with ``person_recall``; the visible fraction is the
+    share of the resident's body points (``person_body_heights_m`` above the anchor's floor
+    point) in the frustum and unoccluded by the static scene. A detected resident's activity
+    is reported with a wrong label at ``activity_confusion_rate``; hallucinated residents
+    appear at ``person_false_alarm_rate`` per view in the region of a looked-at state.
+
+    Noise is seeded per observation: a view's draws come from
+    ``rng(root_seed, f"activity-observation|{stream_key}|{view_key}")`` in resident order,
+    created only when a resident is in view or the view's keyed false-alarm gate fires.
+    """
+
+    def __init__(self, model: ObservationModel, residents: ResidentTimeline) -> None:
+        self.model = model
+        self.residents = residents
+        p = model.detector
+        h = np.asarray(p.person_body_heights_m, dtype=np.float64)
+        self.n_body = len(h)
+        a = residents.anchors
+        self.body = (np.repeat(a, len(h), axis=0) + np.tile(np.c_[np.zeros((len(h), 2)), h], (len(a), 1)))
+        self.centre = a + np.array([0.0, 0.0, float(h.mean()) if len(h) else 0.0])
+        self.labels = observable_activities()
+        self.label_index = {x: i for i, x in enumerate(self.labels)}
+        self.rec_region = np.asarray(model.index.receptacles.set_index("receptacle_id")
+                                     .loc[list(model.rec_ids), "region_id"].fillna("").astype(str), dtype=object)
+        self._vis: dict[tuple[bytes, int], float] = {}
+        self.p_gate = -np.expm1(-p.person_false_alarm_rate)  # P(at least one false alarm in a view)
+
+    def _visibility(self, poses: np.ndarray, pairs: list[tuple[int, int]]) -> None:
+        """Fill the cache for (view, anchor) pairs: the share of the body points in the view's
+        frustum and unoccluded by the static scene (one batched occlusion test)."""
+        todo = sorted({(v, a) for v, a in pairs if (poses[v].tobytes(), a) not in self._vis})
+        if not todo:
+            return
+        m = self.model
+        v_i = np.repeat(np.array([v for v, _ in todo]), self.n_body)
+        pts = self.body[(np.array([a for _, a in todo])[:, None] * self.n_body + np.arange(self.n_body)).ravel()]
+        cams = poses[v_i, :3]
+        inside = visibility.in_frustum(pts - cams, poses[v_i, 3], poses[v_i, 4], m.camera)
+        ok = inside.copy()
+        if inside.any():
+            ok[inside] = ~m.index.raycaster.occluded(cams[inside], pts[inside])
+        frac = ok.reshape(len(todo), self.n_body).mean(axis=1)
+        for (v, a), f in zip(todo, frac.tolist(), strict=True):
+            self._vis[(poses[v].tobytes(), a)] = f
+
+    def detect_route(self, poses: np.ndarray, times: Sequence[float], looked: Sequence[np.ndarray], *,
+                     root_seed: int, stream_key: str, view_keys: Sequence[str]) -> list[ActivityReports]:
+        """Resident reports of a sequence of views (a patrol route).
+
+        ``poses`` (V, 5), ``times`` (V,) s, ``looked`` per view the kept-receptacle indices
+        it looks at (public; where a hallucinated resident may appear).
+        """
+        poses = np.atleast_2d(np.asarray(poses, dtype=np.float64))
+        res = self.residents
+        if len(res) == 0 or len(poses) == 0:
+            return [ActivityReports.empty() for _ in range(len(poses))]
+        present = res.present(np.asarray(times, dtype=np.float64))
+        self._visibility(poses, [(v, int(res.stays[r]["anchor"][j])) for v, pr in enumerate(present) for r, j in pr])
+        secret = id_secret(root_seed, "activity-observation-gate")
+        return [self._view(poses[v], present[v], looked[v], root_seed=root_seed, stream_key=stream_key,
+                           view_key=view_keys[v], secret=secret) for v in range(len(poses))]
+
+    def _view(self, pose: np.ndarray, present: list[tuple[int, int]], looked: np.ndarray, *, root_seed: int,
+              stream_key: str, view_key: str, secret: bytes) -> ActivityReports:
+        p, res = self.model.detector, self.residents
+        key = pose.tobytes()
+        vis = {r: self._vis[(key, int(res.stays[r]["anchor"][j]))] for r, j in present}
+        in_view = [(r, j) for r, j in present if vis[r] > 0]
+        fa_gate = _unit_hash(secret, f"{stream_key}|{view_key}") < self.p_gate
+        if not in_view and not fa_gate:
+            return _NO_REPORTS
+        n_r, n_l = len(res), len(self.labels)
+        g = view_streams(root_seed)(f"activity-observation|{stream_key}|{view_key}")
+        u_det, z_conf = g.random(n_r), g.standard_normal(n_r)
+        u_lab, k_lab = g.random(n_r), g.integers(0, max(n_l - 1, 1), n_r)
+        rows: list[tuple[int, str, str, float, float]] = []
+        # the optical axis of visibility.camera_axes (yaw about z, pitch up), without its batch machinery
+        cp = np.cos(pose[4])
+        fwd = np.array([cp * np.cos(pose[3]), cp * np.sin(pose[3]), np.sin(pose[4])])
+        for r, j in in_view:
+            a = int(res.stays[r]["anchor"][j])
+            rel = self.centre[a] - pose[:3]
+            dist = float(np.linalg.norm(rel))
+            cos = float(rel @ fwd) / max(dist, 1e-9)
+            prob = float(detection_probability(np.array([vis[r]]), np.array([dist]), np.array([cos]),
+                                               np.array([p.person_recall]), p)[0])
+            if u_det[r] >= prob:
+                continue  # a miss
+            label = str(res.stays[r]["activity"][j])
+            if label in self.label_index and u_lab[r] < p.activity_confusion_rate:
+                others = [x for x in self.labels if x != label]  # a confused label
+                label = others[int(k_lab[r]) % len(others)]
+            conf = float(np.clip(prob + p.confidence_noise_sd * z_conf[r], 0.05, 0.99))
+            rows.append((r, str(res.stays[r]["region"][j]), label, conf, vis[r]))
+        if fa_gate:
+            regions = sorted({self.rec_region[k] for k in np.asarray(looked, dtype=np.int64).tolist()} - {""})
+            n_fa = max(1, int(g.poisson(p.person_false_alarm_rate)))  # the gate said at least one
+            for _ in range(n_fa if regions else 0):
+                r = int(g.integers(0, n_r))
+                region = regions[int(g.integers(0, len(regions)))]
+                label = self.labels[int(g.integers(0, n_l))]
+                conf = float(g.uniform(p.false_alarm_confidence[0], p.false_alarm_confidence[1]))
+                if any(x[0] == r for x in rows):
+                    continue  # the tracker already has this resident in view: no second report
+                rows.append((r, region, label, conf, 0.0))
+        if not rows:
+            return _NO_REPORTS
+        rows.sort(key=lambda x: x[0])
+        return ActivityReports(np.array([x[0] for x in rows], dtype=np.int64), np.array([x[1] for x in rows], dtype=object),
+                               np.array([x[2] for x in rows], dtype=object), np.array([x[3] for x in rows]),
+                               np.array([x[4] for x in rows]))

@@ -34,8 +34,20 @@ unused coverage exceeds delta_C") since the object's last positive in this patro
 Detector noise and the schedule are keyed by the household id, so paired worlds share them
 (common random numbers): their histories differ only where the worlds differ.
 
-Optional frames (:class:`FrameSpec`): ray-cast depth (public) and instance segmentation
-(ground truth, private) at every n-th view, with the view's placed objects as boxes.
+Activity evidence: when a view sees a resident (the household's stays, private world side
+like the object timeline), the same observation model's person detector
+(:class:`~evoworld_build.observation.ResidentDetector`: misses, false alarms, label
+confusions, range/angle/visibility dependence, noise seeded per view) may add a row with
+outcome ``activity``: the resident's opaque public entity id, the region, the reported
+activity label (normalized ontology), the view's time, pose and confidence. The policy
+ignores these rows (:meth:`PatrolMemory.record_rows` skips them), so residents never
+steer a route and :func:`rederive_routes` still re-derives every route.
+
+Optional frames (:class:`FrameSpec`): ray-cast depth with pose and time (public: the
+robot's sensor history at an observation time), the detector-qualified instance image
+(public: scene parts and the objects the detector reported there) and the ground-truth
+instance image (private: it shows objects the detector missed), at every n-th view, with
+the view's placed objects as boxes (:func:`write_frames`).
 
 Parameters: ``manifests/observation/patrol.json`` (authored).
 """
@@ -47,24 +59,35 @@ import hashlib
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pandas as pd
 import pyarrow as pa
+import pyarrow.compute as pc
 
 from . import params as manifest_params
 from . import schemas
 from .errors import ConfigError, ReplayError, describe
 from .memory import EvidenceRules
-from .observation import Detections, ObservationModel, ViewGeometry, WorldTimeline
+from .observation import (
+    ACTIVITY,
+    ActivityReports,
+    Detections,
+    ObservationModel,
+    ResidentDetector,
+    ResidentTimeline,
+    ViewGeometry,
+    WorldTimeline,
+)
 from .replay import SceneIndex
 from .seeding import id_secret, opaque_id, rng
 
 DAY_S = 86400.0
 
 PUBLIC_COLUMNS = ("evidence_id", "household_id", "t", "object_id", "state_id", "outcome", "confidence",
-                  "coverage", "new_coverage", "camera_pose", "source", "frame_id")
+                  "coverage", "new_coverage", "camera_pose", "source", "frame_id", "region_id", "activity")
 PRIVATE_COLUMNS = (*PUBLIC_COLUMNS, "world_id", "true_visible_fraction")
 
 
@@ -124,13 +147,34 @@ class FrameSpec:
 @dataclass(frozen=True)
 class PatrolFrame:
     """One rendered view: ``frame_id`` (opaque, the rows' ``frame_id``), time, pose and the
-    frame. The depth image is sensor data (public); the instance image is ground-truth
-    segmentation (which object covers which pixel), so it belongs to the private tree."""
+    frame, plus ``detected``: the public ids of the objects the detector truly reported in
+    this view (its true positives).
+
+    The depth image is sensor data at an observation time (public history). The full
+    instance image is ground-truth segmentation: it would show objects the detector missed
+    (oracle visibility), so it stays private; the public instance image
+    (:meth:`public_instance`) labels only the static scene and the detected objects.
+    """
 
     frame_id: str
     t: float
     pose: np.ndarray
     frame: Any  # frames.Frame
+    detected: tuple[str, ...] = ()
+
+    def public_instance(self) -> tuple[np.ndarray, tuple[str, ...]]:
+        """(h, w) int32 instance image and its labels as the robot's detector segments the view:
+        static scene parts keep their (public scene) labels, detected objects their public
+        object ids; pixels of placed objects the detector did not report are -1 (unlabelled)."""
+        labels = list(self.frame.labels)
+        keep = np.ones(len(labels), dtype=bool)
+        det = set(self.detected)
+        for i in range(self.frame.n_scene, len(labels)):
+            keep[i] = labels[i] in det
+        inst = self.frame.instance
+        safe = np.where(inst >= 0, inst, 0)
+        out = np.where((inst >= 0) & keep[safe], inst, -1).astype(np.int32)
+        return out, tuple(labels)
 
 
 # ---------------------------------------------------------------------------------------
@@ -222,30 +266,42 @@ class PatrolMemory:
         self.t_inspected[np.asarray(cover) >= self.rules.sufficient_coverage] = t
 
     def record_rows(self, rows: Mapping[str, Sequence[Any]]) -> None:
-        """Apply one view's public rows (columns ``t, object_id, state_id, outcome, coverage, new_coverage``)."""
+        """Apply one view's public rows (columns ``t, object_id, state_id, outcome, coverage, new_coverage``).
+
+        Activity rows (outcome ``activity``) are ignored: the policy never steers by residents.
+        """
         n = len(rows["t"])
-        order = sorted(range(n), key=lambda i: (rows["object_id"][i], rows["state_id"][i], rows["outcome"][i]))
+        order = sorted((i for i in range(n) if rows["outcome"][i] != ACTIVITY),
+                       key=lambda i: (rows["object_id"][i], rows["state_id"][i], rows["outcome"][i]))
         for i in order:
-            o, s, t = rows["object_id"][i], self.state_index[rows["state_id"][i]], float(rows["t"][i])
-            last = self.last_state.get(o)
-            if rows["outcome"][i] == "seen":
-                if last != s:
-                    self.change_t[s].append(t)
-                    if last is not None:
-                        self.change_t[last].append(t)
-                self.last_state[o] = s
-                seen = self.seen_states.setdefault(o, [])
-                for r in seen[-self.tracked_k:]:
-                    self.tracked_at[r].discard(o)
-                if s in seen:
-                    seen.remove(s)
-                seen.append(s)
-                for r in seen[-self.tracked_k:]:
-                    self.tracked_at[r].add(o)
-            elif (last == s and rows["coverage"][i] >= self.rules.sufficient_coverage
-                  and rows["new_coverage"][i] > self.rules.min_new_coverage):
-                self.change_t[s].append(t)  # a clear view of an empty last-known place: a departure
-                self.last_state[o] = None
+            self.apply(rows["object_id"][i], self.state_index[rows["state_id"][i]], rows["outcome"][i] == "seen",
+                       float(rows["t"][i]), rows["coverage"][i], rows["new_coverage"][i])
+
+    def apply(self, o: str, s: int, seen_now: bool, t: float, coverage: float, new_coverage: float) -> None:
+        """One evidence row: object ``o`` seen (or not seen) at state index ``s`` at ``t``.
+
+        Rows of one view must be applied in (object id, state id, outcome) order
+        (:meth:`record_rows` sorts them; the patrol's executor applies them in that order).
+        """
+        last = self.last_state.get(o)
+        if seen_now:
+            if last != s:
+                self.change_t[s].append(t)
+                if last is not None:
+                    self.change_t[last].append(t)
+            self.last_state[o] = s
+            seen = self.seen_states.setdefault(o, [])
+            for r in seen[-self.tracked_k:]:
+                self.tracked_at[r].discard(o)
+            if s in seen:
+                seen.remove(s)
+            seen.append(s)
+            for r in seen[-self.tracked_k:]:
+                self.tracked_at[r].add(o)
+        elif (last == s and coverage >= self.rules.sufficient_coverage
+              and new_coverage > self.rules.min_new_coverage):
+            self.change_t[s].append(t)  # a clear view of an empty last-known place: a departure
+            self.last_state[o] = None
 
     def tracked(self) -> dict[str, list[int]]:
         """Object id -> its last ``tracked_k`` distinct positively observed states."""
@@ -362,15 +418,20 @@ class PatrolResult:
 
 
 class _Rows:
-    """Observation rows in per-view chunks of arrays (columns are built once, at the end)."""
+    """Observation rows in per-route chunks of arrays (columns are built once, at the end)."""
 
     def __init__(self) -> None:
         self.chunks: list[dict[str, Any]] = []
+        self.activity: list[dict[str, Any]] = []  # activity rows, one dict per row
         self.n = 0
 
     def add(self, **chunk: Any) -> None:
         self.chunks.append(chunk)
         self.n += len(chunk["obj"])
+
+    def add_activity(self, rows: list[dict[str, Any]]) -> None:
+        self.activity.extend(rows)
+        self.n += len(rows)
 
     def __len__(self) -> int:
         return self.n
@@ -379,95 +440,154 @@ class _Rows:
         """The private observation table (all columns, schema order)."""
         full = schemas.arrow_schema("observation")
         ch = [c for c in self.chunks if len(c["obj"])]
+        act = schemas.table_from_rows("observation", self.activity) if self.activity else None
         if not ch:
-            return schemas.empty_table("observation")
+            return act if act is not None else schemas.empty_table("observation")
         cat = lambda k: np.concatenate([c[k] for c in ch])  # noqa: E731
-        sizes = np.array([len(c["obj"]) for c in ch])
         obj, rec, seen = cat("obj"), cat("rec"), cat("seen")
-        n = int(sizes.sum())
-        poses = np.repeat(np.stack([c["pose"] for c in ch]), sizes, axis=0)
+        n = len(obj)
         cols = {
             "evidence_id": pa.array([e for c in ch for e in c["evidence_id"]], pa.string()),
             "world_id": pa.array([ctx["world_id"]] * n, pa.string()),
             "household_id": pa.array([ctx["household_id"]] * n, pa.string()),
-            "t": pa.array(np.repeat(np.array([c["t"] for c in ch]), sizes), pa.float64()),
+            "t": pa.array(cat("t"), pa.float64()),
             "object_id": pa.array(np.asarray(ctx["object_ids"], dtype=object)[obj], pa.string()),
             "state_id": pa.array(np.asarray(ctx["state_ids"], dtype=object)[rec], pa.string()),
             "outcome": pa.array(np.where(seen, "seen", "notseen").astype(object), pa.string()),
             "confidence": pa.array(cat("confidence"), pa.float64()),
             "coverage": pa.array(cat("coverage"), pa.float64()),
             "new_coverage": pa.array(cat("new_coverage"), pa.float64()),
-            "camera_pose": pa.FixedSizeListArray.from_arrays(pa.array(poses.ravel(), pa.float64()), 5),
+            "camera_pose": pa.FixedSizeListArray.from_arrays(pa.array(cat("pose").ravel(), pa.float64()), 5),
             "source": pa.array(["patrol"] * n, pa.string()),
-            "frame_id": pa.array([c["frame_id"] for c in ch for _ in range(len(c["obj"]))], pa.string()),
+            "frame_id": pa.array([f for c in ch for f in c["frame_id"]], pa.string()),
+            "region_id": pa.nulls(n, pa.string()),
+            "activity": pa.nulls(n, pa.string()),
             "true_visible_fraction": pa.array(cat("true_visible_fraction"), pa.float64()),
         }
         table = pa.Table.from_pydict(cols)
-        return schemas.conform("observation", table.cast(pa.schema([full.field(c) for c in table.column_names])),
-                               where="patrol observations")
+        table = schemas.conform("observation", table.cast(pa.schema([full.field(c) for c in table.column_names])),
+                                where="patrol observations")
+        if act is None:
+            return table
+        # Observation order: by view time; a view's activity rows follow its object rows
+        # (the sort is stable, so the object rows keep their order).
+        both = pa.concat_tables([table, act])
+        order = pc.sort_indices(both, sort_keys=[("t", "ascending")])
+        return both.take(order)
 
 
 def _view_key(t: float, viewpoint_id: str) -> str:
     return f"patrol|{t!r}|{viewpoint_id}"
 
 
-def _observe_view(model: ObservationModel, geom: ViewGeometry, state: np.ndarray, det: Detections,
-                  recall: np.ndarray, memory: PatrolMemory, ledger: dict[int, dict[int, int]], *, t: float,
-                  view_key: str, ctx: dict[str, Any], out: _Rows, frame_id: str | None = None) -> dict[str, list[Any]]:
-    """Rows of one view's detections ``det`` (appended to ``out``); returns the view's public
-    columns for the memory."""
-    masks, looked = _state_masks(model, geom, ctx)
-    rec_n = ctx["rec_n"]
+def _observe_route(model: ObservationModel, geoms: Sequence[ViewGeometry], states: np.ndarray,
+                   dets: Sequence[Detections], recall: np.ndarray, memory: PatrolMemory, *, stops: Sequence[int],
+                   t_view: Sequence[float], view_keys: Sequence[str], frame_ids: Sequence[str | None],
+                   cover: np.ndarray, ctx: dict[str, Any], out: _Rows) -> None:
+    """Evidence rows of one route's views (appended to ``out``), updating the policy's memory
+    after each view (the next view's negatives depend on it).
 
-    def new_cov(o: int, r: int) -> float:
-        # Coverage sets as Python int bitmasks over the state's samples: union and
-        # difference are single operations, popcount is int.bit_count.
-        bits = masks.get(r, 0)
-        own = ledger.setdefault(o, {})
-        prev = own.get(r, 0)
-        own[r] = prev | bits
-        return (bits & ~prev).bit_count() / rec_n[r]
-
-    # Positive reports (true detections and false alarms), each a new evidence event.
-    order = np.lexsort((det.rec, det.obj))
-    p_obj, p_rec = det.obj[order], det.rec[order]
-    p_dc = [new_cov(int(o), int(r)) for o, r in zip(p_obj, p_rec, strict=True)]
-    positive = set(zip(p_obj.tolist(), p_rec.tolist(), strict=True))
-    for o in {o for o, _ in positive}:  # a positive starts a new round for the object
-        ledger.pop(o, None)
-    # Negative reports: tracked (object, state) pairs the view looks at and adds surface to.
-    n_obj, n_rec, n_dc = [], [], []
-    pairs = sorted((ctx["object_index"][oid], r) for r in looked for oid in memory.tracked_at[r])
-    for o, r in pairs:
-        if (o, r) in positive:
-            continue
-        dc = new_cov(o, r)
-        if dc > ctx["min_new_coverage"]:  # paper: a no-detection event needs dC > delta_C
-            n_obj.append(o)
-            n_rec.append(r)
-            n_dc.append(dc)
-    n_obj_a, n_rec_a = np.asarray(n_obj, dtype=np.int64), np.asarray(n_rec, dtype=np.int64)
-    n_conf = model.notseen_confidence(geom, n_rec_a, recall[n_obj_a]) if n_obj else np.zeros(0)
-    true_rec = np.where(state >= 0, model.slot_rec[np.maximum(state, 0)], -1)
-    n_vis = np.where(true_rec[n_obj_a] == n_rec_a, det.object_vis[n_obj_a], 0.0) if n_obj else np.zeros(0)
-
-    obj = np.concatenate([p_obj, n_obj_a]).astype(np.int64)
-    rec = np.concatenate([p_rec, n_rec_a]).astype(np.int64)
-    seen = np.arange(len(obj)) < len(p_obj)
-    obj_ids, state_ids = ctx["object_ids"], ctx["state_ids"]
+    Per view: every positive report (true detection or false alarm) is a ``seen`` row;
+    a tracked (object, state) pair the view looks at gives a ``notseen`` row when the view
+    adds new coverage dC > delta_C of it since the object's last positive in this round
+    (``ledger``). The sequential part works on Python ints and sets; the numeric columns
+    are filled for the whole route at once.
+    """
+    rec_n, min_dc = ctx["rec_n"], ctx["min_new_coverage"]
+    oidx, obj_ids, rank = ctx["object_index"], ctx["object_ids"], ctx["state_rank"]
+    tracked_at = memory.tracked_at
+    ledger: dict[int, dict[int, int]] = {}  # object -> state -> covered samples this round (bitmask)
+    r_view: list[int] = []
+    r_obj: list[int] = []
+    r_rec: list[int] = []
+    r_seen: list[bool] = []
+    r_dc: list[float] = []
+    pos_conf, pos_vis = [], []
+    for k, geom in enumerate(geoms):
+        masks, looked = _state_masks(model, geom, ctx)
+        det = dets[k]
+        order = np.lexsort((det.rec, det.obj))
+        p_obj, p_rec = det.obj[order].tolist(), det.rec[order].tolist()
+        pos_conf.append(det.confidence[order])
+        pos_vis.append(det.true_vis[order])
+        rows: list[tuple[int, int, bool, float]] = []
+        for o, r in zip(p_obj, p_rec, strict=True):
+            bits = masks.get(r, 0)
+            own = ledger.setdefault(o, {})
+            prev = own.get(r, 0)
+            own[r] = prev | bits
+            rows.append((o, r, True, (bits & ~prev).bit_count() / rec_n[r]))
+        positive = set(zip(p_obj, p_rec, strict=True))
+        for o in set(p_obj):  # a positive starts a new round for the object
+            ledger.pop(o, None)
+        for o, r in sorted((oidx[oid], rr) for rr in looked for oid in tracked_at[rr]):
+            if (o, r) in positive:
+                continue
+            bits = masks.get(r, 0)
+            own = ledger.setdefault(o, {})
+            prev = own.get(r, 0)
+            own[r] = prev | bits
+            dc = (bits & ~prev).bit_count() / rec_n[r]
+            if dc > min_dc:  # paper: a no-detection event needs dC > delta_C
+                rows.append((o, r, False, dc))
+        cov = geom.coverage
+        t = float(t_view[k])
+        # The memory sees the view's rows in (object id, state id, outcome) order; object
+        # indices follow id order and "notseen" < "seen".
+        for o, r, sn, dc in sorted(rows, key=lambda x: (x[0], rank[x[1]], x[2])):
+            memory.apply(obj_ids[o], r, sn, t, float(cov[r]), dc)
+        memory.record_view(t, cover[stops[k]])
+        for o, r, sn, dc in rows:
+            r_view.append(k)
+            r_obj.append(o)
+            r_rec.append(r)
+            r_seen.append(sn)
+            r_dc.append(dc)
+    if not r_obj:
+        return
+    view, obj, rec = np.asarray(r_view), np.asarray(r_obj, dtype=np.int64), np.asarray(r_rec, dtype=np.int64)
+    seen = np.asarray(r_seen, dtype=bool)
+    neg = ~seen
+    cov_m = np.stack([g.coverage for g in geoms])
+    pub_m = np.stack([model._detector_view(g)[3] for g in geoms])  # public r_hat per unit recall
+    conf = np.empty(len(obj))
+    conf[seen] = np.concatenate(pos_conf)
+    conf[neg] = recall[obj[neg]] * pub_m[view[neg], rec[neg]]  # = model.notseen_confidence
+    vis = np.empty(len(obj))
+    vis[seen] = np.concatenate(pos_vis)
+    slots = states[view[neg], obj[neg]]
+    true_rec = np.where(slots >= 0, model.slot_rec[np.maximum(slots, 0)], -1)
+    obj_vis = np.stack([d.object_vis for d in dets])
+    vis[neg] = np.where(true_rec == rec[neg], obj_vis[view[neg], obj[neg]], 0.0)
     # Evidence ids: a keyed id of the view, hashed with the (object, state) pair.
+    vids = [opaque_id(ctx["secret"], ctx["world_id"], key, length=32) for key in view_keys]
+    sids = ctx["state_ids"]
+    sha = hashlib.sha256
+    ev = ["ev_" + sha(f"{vids[v]}|{obj_ids[o]}|{sids[r]}".encode()).hexdigest()[:16]
+          for v, o, r in zip(r_view, r_obj, r_rec, strict=True)]
+    poses = np.stack([g.pose for g in geoms])
+    out.add(obj=obj, rec=rec, seen=seen, evidence_id=ev, t=np.asarray(t_view, dtype=np.float64)[view],
+            pose=poses[view], frame_id=[frame_ids[v] for v in r_view], confidence=conf,
+            coverage=cov_m[view, rec], new_coverage=np.asarray(r_dc, dtype=np.float64), true_visible_fraction=vis)
+
+
+def _activity_rows(acts: ActivityReports, residents: ResidentTimeline, *, t: float, pose: np.ndarray,
+                   view_key: str, ctx: dict[str, Any], frame_id: str | None) -> list[dict[str, Any]]:
+    """Observation rows of one view's resident reports (outcome ``activity``)."""
+    if not len(acts):
+        return []
     view_id = opaque_id(ctx["secret"], ctx["world_id"], view_key, length=32)
-    oids = [obj_ids[o] for o in obj.tolist()]
-    sids = [state_ids[r] for r in rec.tolist()]
-    ev = ["ev_" + hashlib.sha256(f"{view_id}|{a}|{b}".encode()).hexdigest()[:16] for a, b in zip(oids, sids, strict=True)]
-    coverage = geom.coverage[rec]
-    out.add(obj=obj, rec=rec, seen=seen, evidence_id=ev, t=t, pose=geom.pose, frame_id=frame_id,
-            confidence=np.concatenate([det.confidence[order], n_conf]), coverage=coverage,
-            new_coverage=np.asarray(p_dc + n_dc, dtype=np.float64),
-            true_visible_fraction=np.concatenate([det.true_vis[order], n_vis]))
-    return {"t": [t] * len(obj), "object_id": oids, "state_id": sids,
-            "outcome": ["seen" if x else "notseen" for x in seen.tolist()], "coverage": coverage.tolist(),
-            "new_coverage": p_dc + n_dc}
+    pose_l = [float(x) for x in pose]
+    rows = []
+    for r, region, label, conf, vis in zip(acts.resident.tolist(), acts.region.tolist(), acts.activity.tolist(),
+                                           acts.confidence.tolist(), acts.true_vis.tolist(), strict=True):
+        entity = residents.entity_ids[r]
+        ev = "ev_" + hashlib.sha256(f"{view_id}|{entity}|{region}|{ACTIVITY}".encode()).hexdigest()[:16]
+        rows.append({"evidence_id": ev, "world_id": ctx["world_id"], "household_id": ctx["household_id"], "t": t,
+                     "object_id": entity, "state_id": None, "outcome": ACTIVITY, "confidence": conf,
+                     "coverage": 0.0, "new_coverage": 0.0, "camera_pose": pose_l, "source": "patrol",
+                     "frame_id": frame_id, "region_id": region, "activity": label, "true_visible_fraction": vis})
+    return rows
 
 
 def _state_masks(model: ObservationModel, geom: ViewGeometry, ctx: dict[str, Any]) -> tuple[dict[int, int], list[int]]:
@@ -489,12 +609,15 @@ def _context(model: ObservationModel, timeline: WorldTimeline, pmap: PatrolMap, 
     return {"root_seed": root_seed, "world_id": world_id, "household_id": household_id,
             "secret": id_secret(root_seed), "object_ids": timeline.objects.object_ids,
             "object_index": timeline.objects.index_of(), "state_ids": pmap.state_ids, "rec_start": model.rec_start,
-            "mask_cache": {}, "rec_n": model.rec_n.tolist(), "min_new_coverage": EvidenceRules.from_manifest().min_new_coverage}
+            "mask_cache": {}, "rec_n": model.rec_n.tolist(), "min_new_coverage": EvidenceRules.from_manifest().min_new_coverage,
+            # rank of each state id in string order (the memory's row order within a view)
+            "state_rank": np.argsort(np.argsort(np.asarray(pmap.state_ids, dtype=object), kind="stable")).tolist()}
 
 
 def patrol_world(index: SceneIndex, timeline: WorldTimeline, *, root_seed: int, world_id: str, household_id: str,
                  days: int, params: PatrolParams | None = None, model: ObservationModel | None = None,
-                 pmap: PatrolMap | None = None, frames: FrameSpec | None = None) -> PatrolResult:
+                 pmap: PatrolMap | None = None, frames: FrameSpec | None = None,
+                 residents: ResidentTimeline | pa.Table | None = None) -> PatrolResult:
     """Patrol one world for ``days`` days and return its observation logs.
 
     Parameters
@@ -510,6 +633,10 @@ def patrol_world(index: SceneIndex, timeline: WorldTimeline, *, root_seed: int, 
         the paired worlds of one scene.
     frames : render depth + instance frames (ray cast, with every placed object on the
         view's looked-at states as its box) at every ``frames.every``-th view.
+    residents : the household's resident stays (``resident_event`` table or a
+        :class:`ResidentTimeline`; private world side, like ``timeline``). Where given, a
+        view that sees a resident may add an activity evidence row
+        (:class:`~evoworld_build.observation.ResidentDetector`). The policy never sees them.
 
     Returns
     -------
@@ -524,6 +651,10 @@ def patrol_world(index: SceneIndex, timeline: WorldTimeline, *, root_seed: int, 
     recall = timeline.objects.recall(model.detector)
     memory = PatrolMemory(pmap.n_states, {s: i for i, s in enumerate(pmap.state_ids)}, EvidenceRules.from_manifest(),
                           params.tracked_states_k)
+    if residents is not None and not isinstance(residents, ResidentTimeline):
+        residents = ResidentTimeline.from_table(index, residents, root_seed=root_seed, household_id=household_id)
+    rdet = ResidentDetector(model, residents) if residents is not None and len(residents) else None
+    min_cov = model.detector.min_report_coverage
     horizon = days * DAY_S
     out = _Rows()
     routes = []
@@ -546,28 +677,147 @@ def patrol_world(index: SceneIndex, timeline: WorldTimeline, *, root_seed: int, 
         keys = [_view_key(t, pmap.viewpoint_ids[stop]) for stop, t in zip(route.stops, route.t_view, strict=True)]
         dets = model.detect_many(geoms, states, recall, root_seed=root_seed, stream_key=household_id,
                                  view_keys=keys) if route.stops else []
-        ledger: dict[int, dict[int, int]] = {}  # object -> state -> covered samples this round
-        for k, (stop, t, geom) in enumerate(zip(route.stops, route.t_view, geoms, strict=True)):
-            clock = t
+        acts = rdet.detect_route(np.stack([g.pose for g in geoms]), route.t_view,
+                                 [np.flatnonzero(g.coverage >= min_cov) for g in geoms], root_seed=root_seed,
+                                 stream_key=household_id, view_keys=keys) if rdet is not None and route.stops else []
+        frame_ids: list[str | None] = []
+        for k, (t, geom) in enumerate(zip(route.t_view, geoms, strict=True)):
             frame_id = None
-            if frames is not None and n_views % max(frames.every, 1) == 0:
+            if frames is not None and (n_views + k) % max(frames.every, 1) == 0:
                 frame_id = opaque_id(ctx["secret"], world_id, keys[k], prefix="fr_")
+                true_pos = dets[k].obj[~dets[k].false_alarm].tolist()
                 rendered.append(PatrolFrame(frame_id, t, geom.pose.copy(),
-                                            _render(model, geom, states[k], timeline.objects.object_ids, frames)))
-            cols = _observe_view(model, geom, states[k], dets[k], recall, memory, ledger, t=t, view_key=keys[k],
-                                 ctx=ctx, out=out, frame_id=frame_id)
-            memory.record_rows(cols)
-            memory.record_view(t, pmap.cover[stop])
-            n_views += 1
+                                            _render(model, geom, states[k], timeline.objects.object_ids, frames),
+                                            tuple(timeline.objects.object_ids[o] for o in true_pos)))
+            frame_ids.append(frame_id)
+        if route.stops:
+            _observe_route(model, geoms, states, dets, recall, memory, stops=route.stops, t_view=route.t_view,
+                           view_keys=keys, frame_ids=frame_ids, cover=pmap.cover, ctx=ctx, out=out)
+            clock = route.t_view[-1]
+        for k, (t, geom) in enumerate(zip(route.t_view, geoms, strict=True)):
+            if acts:
+                out.add_activity(_activity_rows(acts[k], residents, t=t, pose=geom.pose, view_key=keys[k], ctx=ctx,
+                                                frame_id=frame_ids[k]))
+        n_views += len(route.stops)
         clock = max(clock, route.t_end)
     private = out.table(ctx)
     public = private.select(list(PUBLIC_COLUMNS))
-    seen = np.asarray(private["outcome"].to_pylist()) == "seen"
+    outcome = np.asarray(private["outcome"].to_pylist())
+    seen, notseen, act = outcome == "seen", outcome == "notseen", outcome == ACTIVITY
     vis = private["true_visible_fraction"].to_numpy(zero_copy_only=False)
     stats = {"patrols": len(routes), "views": n_views, "rows": len(out), "seen": int(seen.sum()),
-             "notseen": int((~seen).sum()), "false_alarms": int((seen & (vis <= 0)).sum()),
-             "misses": int((~seen & (vis > 0)).sum())}
+             "notseen": int(notseen.sum()), "false_alarms": int((seen & (vis <= 0)).sum()),
+             "misses": int((notseen & (vis > 0)).sum()), "activity": int(act.sum()),
+             "activity_false_alarms": int((act & (vis <= 0)).sum())}
     return PatrolResult(public, private, routes, stats, pmap, schedule, rendered)
+
+
+def write_frames(frames: Sequence[PatrolFrame], public_dir: Path, private_dir: Path) -> int:
+    """Write rendered frames as ``<frame_id>.npz`` (atomic, deterministic bytes).
+
+    Public (``public_dir``): ``depth`` (h, w) float32 m, ``instance`` (h, w) int32 as the
+    detector segments the view (:meth:`PatrolFrame.public_instance`), ``labels``, ``pose``
+    (5,) and ``t`` (1,) s. Private (``private_dir``): the ground-truth ``instance`` image and
+    its ``labels``. File names are the opaque frame ids of the rows (no variant, no order).
+    """
+    for fr in frames:
+        inst, labels = fr.public_instance()
+        _write_npz(Path(public_dir) / f"{fr.frame_id}.npz", depth=fr.frame.depth, instance=inst,
+                   labels=np.array(labels, dtype=str), pose=np.asarray(fr.pose, dtype=np.float64),
+                   t=np.array([fr.t], dtype=np.float64))
+        _write_npz(Path(private_dir) / f"{fr.frame_id}.npz", instance=fr.frame.instance,
+                   labels=np.array(fr.frame.labels, dtype=str))
+    return len(frames)
+
+
+def copy_frames(src_dir: Path, frame_ids: Sequence[str | None], dst_dir: Path) -> int:
+    """Copy the public frames named by ``frame_ids`` (e.g. a split's history rows) to ``dst_dir``."""
+    from .parquet_io import atomic_write_bytes
+
+    n = 0
+    for f in sorted({f for f in frame_ids if f}):
+        src = Path(src_dir) / f"{f}.npz"
+        if not src.is_file():
+            msg = describe("history row names a frame that was not rendered", file=src, record=f,
+                           expected="the patrol stage's public frame", found="no file")
+            raise ReplayError(msg)
+        atomic_write_bytes(Path(dst_dir) / src.name, src.read_bytes())
+        n += 1
+    return n
+
+
+def _write_npz(path: Path, **arrays: np.ndarray) -> None:
+    import io
+
+    from .parquet_io import atomic_write_bytes
+
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **arrays)  # fixed zip timestamps: deterministic bytes
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def frame_spec(config: Mapping[str, Any] | None) -> FrameSpec | None:
+    """The frame spec of a build config's ``observation.frames`` (None, or every <= 0: no frames)."""
+    if not config or int(config.get("every", 0)) <= 0:
+        return None
+    return FrameSpec(int(config.get("width", FrameSpec.width)), int(config.get("height", FrameSpec.height)),
+                     int(config["every"]))
+
+
+#: The job of a forked patrol worker (set by :func:`patrol_worlds` just before forking).
+_JOB: dict[str, Any] = {}
+
+
+def _cpu_count() -> int:
+    import os
+
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return os.cpu_count() or 1
+
+
+def _patrol_job(name: str) -> PatrolResult:
+    j = _JOB
+    return patrol_world(j["index"], j["timelines"][name], root_seed=j["root_seed"], world_id=j["world_ids"][name],
+                        household_id=j["household_id"], days=j["days"], params=j["params"], model=j["model"],
+                        pmap=j["pmap"], frames=j["frames"], residents=j["residents"])
+
+
+def patrol_worlds(index: SceneIndex, timelines: Mapping[str, WorldTimeline], *, root_seed: int,
+                  world_ids: Mapping[str, str], household_id: str, days: int, params: PatrolParams | None = None,
+                  model: ObservationModel | None = None, pmap: PatrolMap | None = None,
+                  frames: FrameSpec | None = None, residents: ResidentTimeline | pa.Table | None = None,
+                  workers: int | None = None) -> dict[str, PatrolResult]:
+    """:func:`patrol_world` for the paired worlds of one household, in parallel where possible.
+
+    The worlds are independent given the shared public map, so each is patrolled in its
+    own forked worker (``workers``: default one per world up to the usable CPUs; 1 or a
+    platform without ``fork`` runs them in turn). The map and the viewpoint geometry are
+    built once, before forking, and inherited. Results are identical either way: every
+    random draw is keyed by the view, never by the process or the order.
+    """
+    import multiprocessing as mp
+
+    params = params or PatrolParams.from_manifest()
+    model = model or ObservationModel(index)
+    pmap = pmap or PatrolMap.build(index, model, params, model.state_ids(root_seed))
+    if residents is not None and not isinstance(residents, ResidentTimeline):
+        residents = ResidentTimeline.from_table(index, residents, root_seed=root_seed, household_id=household_id)
+    names = list(timelines)
+    n = min(len(names), _cpu_count()) if workers is None else min(workers, len(names))
+    job = {"index": index, "timelines": timelines, "root_seed": root_seed, "world_ids": world_ids,
+           "household_id": household_id, "days": days, "params": params, "model": model, "pmap": pmap,
+           "frames": frames, "residents": residents}
+    _JOB.clear()
+    _JOB.update(job)
+    try:
+        if n <= 1 or "fork" not in mp.get_all_start_methods():
+            return {v: _patrol_job(v) for v in names}
+        with mp.get_context("fork").Pool(n) as pool:
+            return dict(zip(names, pool.map(_patrol_job, names, chunksize=1), strict=True))
+    finally:
+        _JOB.clear()
 
 
 def _render(model: ObservationModel, geom: ViewGeometry, state: np.ndarray, object_ids: Sequence[str],

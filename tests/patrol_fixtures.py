@@ -61,3 +61,31 @@ def synthetic_world(index: replay.SceneIndex, *, n_objects: int = 30, days: int 
             for k, (t, o, s) in enumerate(events)]
     table = schemas.table_from_rows("world_event", rows) if rows else None
     return observation.ObjectSet.from_rows(objs), initial, table
+
+
+def synthetic_residents(index: replay.SceneIndex, *, n_residents: int = 2, days: int = 2, seed: int = 1,
+                        household_id: str = "hh_test"):
+    """A ``resident_event`` table (documented schema) of residents staying in real regions of ``index``.
+
+    Each resident's day is a sequence of stays of 20-90 minutes, tiling the whole day, in
+    regions of the index (or ``outside`` for about one stay in eight) with activities of
+    the normalized ontology (``away`` outside).
+    """
+    g = rng(seed, "synthetic-residents")
+    regions = sorted({str(r) for r in index.receptacles.region_id if r})
+    acts = [a for a in observation.observable_activities() if a not in ("leaving_home", "entering_home")]
+    rows = []
+    for r in range(n_residents):
+        rid = f"res_{r}"
+        t, k = 0.0, 0
+        while t < days * 86400.0:
+            dur = float(g.uniform(1200.0, 5400.0))
+            out = g.random() < 0.125
+            region = "outside" if out else regions[int(g.integers(len(regions)))]
+            rows.append({"household_id": household_id, "resident_id": rid, "stay_index": k, "day": int(t // 86400),
+                         "t_start": t, "t_end": min(t + dur, days * 86400.0), "region_id": region,
+                         "room_type": "outside" if out else region.rstrip("_0123456789"),
+                         "activity": "away" if out else acts[int(g.integers(len(acts)))], "meal": None,
+                         "kind": "activity", "counted": True})
+            t, k = t + dur, k + 1
+    return schemas.table_from_rows("resident_event", rows)

@@ -222,3 +222,50 @@ def test_detect_many_equals_one_view_at_a_time(index, model):
         one = hot.detect(g, st, recall, root_seed=2, stream_key="hh", view_key=k)
         for field in ("obj", "rec", "confidence", "false_alarm", "true_vis"):
             np.testing.assert_array_equal(getattr(one, field), getattr(d, field))
+
+
+def test_view_streams_equal_the_seed_tree():
+    """The patrol's per-view generator shortcut is the seed tree's own generator."""
+    from evoworld_build.seeding import rng
+
+    streams = ob.view_streams(123456789)
+    for key in ("observation|hh|patrol|1234.5|vp_a", "activity-observation|hh_x|v7", ""):
+        a, b = streams(key), rng(123456789, key)
+        assert np.array_equal(a.random(7), b.random(7)) and a.poisson(3.0) == b.poisson(3.0)
+
+
+def test_resident_detector_is_the_object_detector_form(index, model):
+    """A visible resident is reported at the rate of detection_probability (person recall,
+    visible fraction of the body points, range, angle); labels are confused at the authored
+    rate; ids are the tracker's public ones."""
+    from evoworld_build import schemas
+
+    region = sorted({str(r) for r in index.receptacles.region_id if r})[0]
+    rows = [{"household_id": "hh", "resident_id": "res_private_0", "stay_index": 0, "day": 0, "t_start": 0.0,
+             "t_end": 86400.0, "region_id": region, "room_type": region, "activity": "reading", "meal": None,
+             "kind": "activity", "counted": True}]
+    tl = ob.ResidentTimeline.from_table(index, schemas.table_from_rows("resident_event", rows), root_seed=3,
+                                        household_id="hh")
+    assert tl.entity_ids[0].startswith("rs_") and "res_private_0" not in tl.entity_ids[0]
+    det = ob.ResidentDetector(model, tl)
+    anchor = int(tl.stays[0]["anchor"][0])
+    # a viewpoint that sees the resident's body (the one whose floor point is the anchor cannot)
+    vp = index.viewpoints[["x", "y", "z", "yaw", "pitch"]].to_numpy(dtype=np.float64)
+    det._visibility(vp, [(v, anchor) for v in range(len(vp))])
+    vis = np.array([det._vis[(vp[v].tobytes(), anchor)] for v in range(len(vp))])
+    v = int(np.argmax(vis))
+    assert vis[v] > 0 and (vis == 0).sum() > 0  # seen from some views, hidden from others
+    n = 3000
+    reps = det.detect_route(np.repeat(vp[v:v + 1], n, axis=0), np.full(n, 3600.0), [np.zeros(0, int)] * n,
+                            root_seed=3, stream_key="hh", view_keys=[f"k{i}" for i in range(n)])
+    p = model.detector
+    rel = det.centre[anchor] - vp[v, :3]
+    fwd = ob.visibility.camera_axes(vp[v:v + 1, 3], vp[v:v + 1, 4])[0][0]
+    expect = ob.detection_probability(np.array([vis[v]]), np.array([np.linalg.norm(rel)]),
+                                      np.array([rel @ fwd / np.linalg.norm(rel)]), np.array([p.person_recall]), p)[0]
+    true_hits = [r for r in reps if len(r) and r.true_vis[0] > 0]
+    rate = len(true_hits) / n
+    assert abs(rate - expect) < 4 * np.sqrt(expect * (1 - expect) / n) + 1e-9
+    wrong = np.mean([r.activity[0] != "reading" for r in true_hits])
+    assert abs(wrong - p.activity_confusion_rate) < 0.05
+    assert all(r.region[0] == region for r in true_hits)

@@ -11,7 +11,7 @@ import pytest
 from evoworld_build import observation as ob
 from evoworld_build import parquet_io, patrol, schemas
 from evoworld_build.errors import UsageError, VisibilityError
-from tests.patrol_fixtures import small_house_index, synthetic_world
+from tests.patrol_fixtures import small_house_index, synthetic_residents, synthetic_world
 
 SEED = 11
 DAYS = 3
@@ -31,10 +31,10 @@ def shared(index):
     return model, params, pmap
 
 
-def _run(index, shared, timeline, world_id="wld_a", days=DAYS, seed=SEED):
+def _run(index, shared, timeline, world_id="wld_a", days=DAYS, seed=SEED, residents=None):
     model, params, pmap = shared
     return patrol.patrol_world(index, timeline, root_seed=seed, world_id=world_id, household_id="hh_test",
-                               days=days, params=params, model=model, pmap=pmap)
+                               days=days, params=params, model=model, pmap=pmap, residents=residents)
 
 
 @pytest.fixture(scope="module")
@@ -233,10 +233,10 @@ def test_cli_patrol_run_writes_public_and_private_logs(index, world, tmp_path):
     public_frames = sorted(p.stem for p in (out / "public" / "frames").glob("*.npz"))
     assert frame_ids and set(frame_ids) <= set(public_frames)
     with np.load(out / "public" / "frames" / f"{frame_ids[0]}.npz") as z:
-        assert z["depth"].shape == (24, 32) and set(z.files) == {"depth", "pose", "t"}  # no segmentation
+        assert z["depth"].shape == (24, 32) and set(z.files) == {"depth", "instance", "labels", "pose", "t"}
         assert (z["depth"] > 0).any()
     with np.load(out / "private" / "frames" / f"{frame_ids[0]}.npz") as z:
-        assert z["instance"].shape == (24, 32)
+        assert z["instance"].shape == (24, 32) and set(z.files) == {"instance", "labels"}
     doc = parquet_io.read_json(out / "public" / "patrol_routes.json")
     routes = doc["routes"]
     assert len(doc["schedule"]) == len(patrol.PatrolParams.from_manifest().patrol_hours)
@@ -280,3 +280,127 @@ def test_default_house_paired_worlds_90_days(tmp_path):
                                 res.public["outcome"].to_pylist(), res.public["t"].to_pylist(), strict=True))
         parquet_io.write_table(res.public, tmp_path / f"{variant}.parquet", schema="observation", tree="public")
     assert keys["static"] != keys["routine"] != keys["random"] != keys["static"]
+
+
+# -- activity evidence --------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def stays(index):
+    return synthetic_residents(index, n_residents=3, days=DAYS)
+
+
+@pytest.fixture(scope="module")
+def with_residents(index, shared, world, stays):
+    objects, initial, events = world
+    return _run(index, shared, ob.WorldTimeline.from_tables(index, objects, initial, events), residents=stays)
+
+
+def _activity(tab):
+    return tab.filter(pa.compute.equal(tab["outcome"], ob.ACTIVITY))
+
+
+def test_residents_never_steer_the_patrol(result, with_residents):
+    """The policy's inputs stay public object evidence: adding residents to the world changes
+    neither a route nor an object row; it only adds activity rows."""
+    assert with_residents.routes == result.routes
+    objects_only = with_residents.private.filter(pa.compute.not_equal(with_residents.private["outcome"], ob.ACTIVITY))
+    assert objects_only.equals(result.private)
+    assert with_residents.stats["activity"] == _activity(with_residents.private).num_rows > 0
+
+
+def test_activity_rows_are_observed_public_evidence(index, with_residents, stays, tmp_path):
+    pub, priv = _activity(with_residents.public), _activity(with_residents.private)
+    parquet_io.write_table(with_residents.public, tmp_path / "pub.parquet", schema="observation", tree="public")
+    # Public ids only: the tracker's opaque entity ids, never the private resident ids.
+    private_ids = set(stays["resident_id"].to_pylist())
+    ents = set(pub["object_id"].to_pylist())
+    assert ents and not ents & private_ids and all(e.startswith("rs_") for e in ents)
+    assert pub["state_id"].null_count == pub.num_rows
+    assert set(pub["activity"].to_pylist()) <= set(ob.observable_activities())
+    assert set(pub["region_id"].to_pylist()) <= {str(r) for r in index.receptacles.region_id if r}
+    assert np.all(pub["coverage"].to_numpy() == 0) and np.all(pub["new_coverage"].to_numpy() == 0)
+    # Each row was made at a patrol view, by the detector: a visible resident where they truly
+    # were (label right except confusions), or a false alarm (nobody visible there).
+    view_times = {tv for r in with_residents.routes for tv in r.t_view}
+    assert set(pub["t"].to_pylist()) <= view_times
+    timeline = ob.ResidentTimeline.from_table(index, stays, root_seed=SEED, household_id="hh_test")
+    ent_of = dict(zip(timeline.entity_ids, range(len(timeline)), strict=True))
+    vis = priv["true_visible_fraction"].to_numpy()
+    right = wrong = 0
+    for t, e, region, label, v in zip(priv["t"].to_pylist(), priv["object_id"].to_pylist(),
+                                      priv["region_id"].to_pylist(), priv["activity"].to_pylist(), vis, strict=True):
+        if v == 0:
+            continue  # a false alarm
+        r = ent_of[e]
+        here = [j for rr, j in timeline.present(np.array([t]))[0] if rr == r]
+        assert here, "a visible resident must be at home at the row's time"
+        assert timeline.stays[r]["region"][here[0]] == region
+        truth = timeline.stays[r]["activity"][here[0]]
+        right, wrong = right + (label == truth), wrong + (label != truth)
+    assert right > 0 and wrong / (right + wrong) < 0.35  # confusion rate 0.12
+    assert with_residents.stats["activity_false_alarms"] == int((vis == 0).sum())
+    # No row comes from a stay outside the home.
+    assert "outside" not in set(pub["region_id"].to_pylist())
+
+
+def test_routes_rederive_from_public_rows_with_activity(shared, with_residents):
+    _, params, pmap = shared
+    again = patrol.rederive_routes(pmap, with_residents.public, list(with_residents.schedule), days=DAYS,
+                                   params=params)
+    assert again == with_residents.routes
+
+
+def test_activity_noise_is_seeded_per_view(index, shared, stays):
+    """A view's resident reports do not depend on which other views were computed with it."""
+    model, _, pmap = shared
+    timeline = ob.ResidentTimeline.from_table(index, stays, root_seed=SEED, household_id="hh_test")
+    times = np.linspace(9 * 3600.0, 20 * 3600.0, 40)
+    poses = pmap.poses[np.arange(40) % len(pmap.poses)]
+    looked = [np.flatnonzero(pmap.cover[k % len(pmap.poses)] >= 0.05) for k in range(40)]
+    keys = [f"v{k}" for k in range(40)]
+    full = ob.ResidentDetector(model, timeline).detect_route(poses, times, looked, root_seed=SEED,
+                                                             stream_key="hh", view_keys=keys)
+    rev = ob.ResidentDetector(model, timeline).detect_route(poses[::-1], times[::-1], looked[::-1],
+                                                            root_seed=SEED, stream_key="hh", view_keys=keys[::-1])[::-1]
+    for a, b in zip(full, rev, strict=True):
+        assert a.resident.tolist() == b.resident.tolist() and a.activity.tolist() == b.activity.tolist()
+        assert np.array_equal(a.confidence, b.confidence)
+
+
+def test_frames_are_public_history_with_detector_instances_only(index, shared, world, tmp_path):
+    """A build's frames (``observation.frames`` config): depth + pose + t of a view and the
+    instance masks of what the detector reported there are public; ground truth is private."""
+    objects, initial, events = world
+    spec = patrol.frame_spec({"every": 9, "width": 48, "height": 36})
+    assert patrol.frame_spec(None) is None and patrol.frame_spec({"every": 0}) is None
+    model, params, pmap = shared
+    res = patrol.patrol_world(index, ob.WorldTimeline.from_tables(index, objects, initial, events), root_seed=SEED,
+                              world_id="wld_fr", household_id="hh_test", days=1, params=params, model=model,
+                              pmap=pmap, frames=spec)
+    assert res.frames and len(res.frames) == -(-res.stats["views"] // 9)
+    n = patrol.write_frames(res.frames, tmp_path / "public", tmp_path / "private")
+    assert n == len(res.frames)
+    pub = res.public.to_pylist()
+    object_ids = set(objects.object_ids)
+    found_hidden = with_rows = 0
+    for fr in res.frames:
+        assert fr.frame_id.startswith("fr_") and "wld_fr" not in fr.frame_id
+        rows = [r for r in pub if r["frame_id"] == fr.frame_id]  # none when the view reported nothing
+        with_rows += bool(rows)
+        assert {r["t"] for r in rows} <= {fr.t}
+        assert all(np.allclose(r["camera_pose"], fr.pose) for r in rows)
+        with np.load(tmp_path / "public" / f"{fr.frame_id}.npz") as z:
+            inst, labels = z["instance"], z["labels"].tolist()
+            assert z["depth"].shape == (36, 48) and z["t"][0] == fr.t and np.allclose(z["pose"], fr.pose)
+        with np.load(tmp_path / "private" / f"{fr.frame_id}.npz") as z:
+            truth, truth_labels = z["instance"], z["labels"].tolist()
+        assert labels == truth_labels
+        shown = {labels[i] for i in np.unique(inst[inst >= 0])} & object_ids
+        seen_here = {r["object_id"] for r in rows if r["outcome"] == "seen"}
+        assert shown <= seen_here  # an object is labelled only where the detector reported it
+        in_truth = {truth_labels[i] for i in np.unique(truth[truth >= 0])} & object_ids
+        found_hidden += len(in_truth - shown)
+        assert np.array_equal(inst >= 0, (truth >= 0) & (inst >= 0))
+    assert found_hidden > 0  # the ground truth shows objects the detector missed: private
+    assert with_rows >= len(res.frames) // 2
