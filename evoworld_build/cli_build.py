@@ -32,6 +32,17 @@ def read_seed(seed_file: Path | None) -> int:
     return int(text)
 
 
+def _frame_size(text: str) -> dict[str, int]:
+    """``WxH`` -> {"width": W, "height": H} (the patrol stage's frame config)."""
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise UsageError(f"--frame-size must look like 160x120 (width x height), found {text!r}") from None
+    if w < 8 or h < 8:
+        raise UsageError(f"--frame-size must be at least 8x8 pixels, found {text!r}")
+    return {"width": w, "height": h}
+
+
 def _known_scene(scene_id: str, scene_root: Path | None) -> None:
     if scene_root is not None:
         return
@@ -54,8 +65,12 @@ def _known_scene(scene_id: str, scene_root: Path | None) -> None:
               help="Stage cache folder (default $EVOWORLD_CACHE or .cache/evoworld).")
 @click.option("--queries-per-day", type=click.IntRange(1, 1000), default=None,
               help="Query groups per scene-day (default from manifests/tasks/tasks.json).")
+@click.option("--frame-every", type=click.IntRange(min=0), default=0, show_default=True,
+              help="Render a depth + instance frame at every N-th patrol view (0: none).")
+@click.option("--frame-size", default="160x120", show_default=True, help="Frame width x height in pixels.")
 def build_scene(scene_id: str | None, out: Path | None, scene_root: Path | None,
-                seed_file: Path | None, cache: Path | None, queries_per_day: int | None) -> None:
+                seed_file: Path | None, cache: Path | None, queries_per_day: int | None,
+                frame_every: int, frame_size: str) -> None:
     """Build SCENE_ID end to end: every stage, cached, with a build report."""
     if scene_id is None:
         ids = " ".join(e.scene_id for e in catalog.load_catalog())
@@ -66,6 +81,8 @@ def build_scene(scene_id: str | None, out: Path | None, scene_root: Path | None,
     root_seed = read_seed(seed_file)
     overrides = {"queries_per_scene_day": queries_per_day} if queries_per_day else None
     cfg = pipeline.build_config(scene_id, external=scene_root is not None, task_overrides=overrides)
+    if frame_every:
+        cfg["observation"]["frames"] = {"every": frame_every, **_frame_size(frame_size)}
     stages = pipeline.build_scene_stages(external=scene_root is not None)
     from tqdm import tqdm
 

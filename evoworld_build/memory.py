@@ -137,18 +137,22 @@ class HistoryIndex:
                                     ("evidence_id", "ascending")])
         self.table = obs
         self.t = obs["t"].to_numpy(zero_copy_only=False).astype(np.float64)
-        self.seen = np.asarray(obs["outcome"].to_pylist(), dtype=object) == "seen"
-        self.state = np.asarray(obs["state_id"].to_pylist(), dtype=object)
-        self.evidence = np.asarray(obs["evidence_id"].to_pylist(), dtype=object)
-        objs = np.asarray(obs["object_id"].to_pylist(), dtype=object)
+        self.seen = _strings(obs["outcome"]) == "seen"
+        self.state = _strings(obs["state_id"])
+        self.evidence = _strings(obs["evidence_id"])
+        objs = _strings(obs["object_id"])
         bounds = np.flatnonzero(np.r_[True, objs[1:] != objs[:-1], True]) if len(objs) else np.array([0])
         self.ranges = {objs[a]: (int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:], strict=True)}
+        self._times = {o: self.t[a:b] for o, (a, b) in self.ranges.items()}  # per-object views
 
     def rows(self, object_id: str, t: float, since: float = -np.inf) -> np.ndarray:
         """Row numbers of the object's evidence with ``since <= t_obs <= t``, oldest first."""
-        a, b = self.ranges.get(object_id, (0, 0))
-        lo = a + int(np.searchsorted(self.t[a:b], since, side="left"))
-        hi = a + int(np.searchsorted(self.t[a:b], t, side="right"))
+        times = self._times.get(object_id)
+        if times is None:
+            return np.arange(0)
+        a = self.ranges[object_id][0]
+        lo = a + int(times.searchsorted(since, side="left"))
+        hi = a + int(times.searchsorted(t, side="right"))
         return np.arange(lo, max(lo, hi))
 
     def history(self, object_id: str, t: float, k: int) -> np.ndarray:
@@ -159,3 +163,8 @@ class HistoryIndex:
     def seen_rows(self, object_id: str, t: float, since: float = -np.inf) -> np.ndarray:
         r = self.rows(object_id, t, since)
         return r[self.seen[r]]
+
+
+def _strings(column: pa.ChunkedArray) -> np.ndarray:
+    """(n,) object array of a string column's values (None for nulls), as ``to_pylist`` gives."""
+    return np.asarray(column.to_numpy(zero_copy_only=False), dtype=object)

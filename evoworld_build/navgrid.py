@@ -145,6 +145,35 @@ class NavGrid:
             ok[todo[good]] = True
         return rc, ok
 
+    def floor_anchor(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The floor point a target off the floor is measured from, and its distance.
+
+        A target stands on furniture, usually farther from the floor than ``snap_m``, so
+        ``geodesic`` to it would be inf from everywhere. Rule (iv) (start >= 3 m from the
+        target) measures to the centre of the navigable cell nearest the target, with no
+        distance limit, plus the straight offset from there. Returns ``(anchor_xy (m, 2),
+        offset_m (m,))``; inf offset (and the point itself) outside the grid or with no floor.
+        """
+        xy = np.atleast_2d(np.asarray(xy, dtype=np.float64))[:, :2]
+        rc = self.world_to_cell(xy)
+        inside = self._inside(rc)
+        anchor, offset = xy.copy(), np.full(len(xy), np.inf)
+        if inside.any() and self.navigable.any():
+            on = np.zeros(len(xy), dtype=bool)
+            on[inside] = self.navigable[rc[inside, 0], rc[inside, 1]]
+            near = rc.copy()
+            todo = inside & ~on
+            near[todo] = self._nearest_navigable()[:, rc[todo, 0], rc[todo, 1]].T
+            anchor[inside] = self.cell_to_world(near[inside])
+            offset[inside] = np.linalg.norm(xy[inside] - anchor[inside], axis=1)
+        return anchor, offset
+
+    def geodesic_to_target(self, a_xy: np.ndarray, target_xy: np.ndarray) -> float:
+        """Geodesic metres from ``a`` to a target that may stand off the floor (see
+        :meth:`floor_anchor`): to its floor anchor, plus the straight offset."""
+        anchor, offset = self.floor_anchor(target_xy)
+        return float(self.geodesic(a_xy, anchor[0]) + offset[0])
+
     def _nearest_navigable(self) -> np.ndarray:
         """(2, ny, nx) the (row, col) of the navigable cell nearest to each cell."""
         if "nearest" not in self._field_cache:

@@ -29,7 +29,7 @@ from . import (
     tolerances,
     worlds,
 )
-from .observation import ObservationModel, WorldTimeline
+from .observation import ObservationModel, ResidentTimeline, WorldTimeline
 from .stages import Stage, StageContext, config_hash
 
 SCENE_ROOT_INPUT = "scene_root"  # external input: a user's hssd-hab folder (optional)
@@ -103,23 +103,36 @@ def _world_inputs(ctx: StageContext) -> tuple[dict, dict, dict]:
 
 
 def patrol_stage(ctx: StageContext) -> dict[str, int]:
-    """Patrol every world as it evolves: public and private observation logs."""
+    """Patrol every world as it evolves: public and private observation logs.
+
+    With ``observation.frames`` in the config (``{"every": N, "width": W, "height": H}``;
+    absent by default) it also renders a depth + instance frame at every N-th view:
+    ``public/frames/<frame_id>.npz`` (depth, detector-qualified instances, pose, t: the
+    robot's own sensor history) and ``private/frames/<frame_id>.npz`` (ground-truth instances).
+    """
     index = _index(ctx)
     profile, events, ids = _world_inputs(ctx)
     pp = patrol.PatrolParams.from_manifest()
+    spec = patrol.frame_spec(ctx.config["observation"].get("frames"))
     counts = {}
-    model, pmap = ObservationModel(index), None  # shared by the paired worlds
-    for v in worlds.VARIANTS:
-        timeline = WorldTimeline.from_profile(index, profile, events[v], where=f"world {v}")
-        res = patrol.patrol_world(index, timeline, root_seed=ctx.root_seed, world_id=ids[v],
-                                  household_id=str(profile["household_id"]),
-                                  days=ctx.config["benchmark"]["days"], params=pp, model=model, pmap=pmap)
-        pmap = res.pmap
+    # The same residents live in the paired worlds: one timeline (private, detector side only).
+    stays = parquet_io.read_table(ctx.inputs["worlds"] / "residents.parquet", schema="resident_event")
+    hh = str(profile["household_id"])
+    residents = ResidentTimeline.from_table(index, stays, root_seed=ctx.root_seed, household_id=hh,
+                                            where="residents.parquet")
+    timelines = {v: WorldTimeline.from_profile(index, profile, events[v], where=f"world {v}") for v in worlds.VARIANTS}
+    results = patrol.patrol_worlds(index, timelines, root_seed=ctx.root_seed, world_ids=ids, household_id=hh,
+                                   days=ctx.config["benchmark"]["days"], params=pp, model=ObservationModel(index),
+                                   residents=residents, frames=spec)
+    for v, res in results.items():
         parquet_io.write_table(res.public, ctx.out / "public" / f"{v}.parquet", schema="observation",
                                tree="public")
         parquet_io.write_table(res.private, ctx.out / "private" / f"{v}.parquet", schema="observation",
                                tree="private")
         counts[f"rows_{v}"] = res.public.num_rows
+        if spec is not None:
+            counts[f"frames_{v}"] = patrol.write_frames(res.frames, ctx.out / "public" / "frames",
+                                                        ctx.out / "private" / "frames")
     return counts
 
 
@@ -144,7 +157,7 @@ def episodes_stage(ctx: StageContext) -> dict[str, int]:
                                schema_version=schemas.schema_version("episode_public"))
     rejected.update(eps.rejected)
     chash = config_hash(ctx.config)
-    _write_shards(ctx.out, eps, root_seed=ctx.root_seed, config_hash=chash)
+    _write_shards(ctx.out, eps, root_seed=ctx.root_seed, config_hash=chash, patrol_dir=ctx.inputs["patrol"])
     parquet_io.atomic_write_json(ctx.out / "episodes_report.json", {
         "queries_sampled": len(sampled), "groups_kept": len(kept) - sum(eps.rejected.values()),
         "rejections": dict(sorted(rejected.items())),
@@ -154,8 +167,11 @@ def episodes_stage(ctx: StageContext) -> dict[str, int]:
             "episodes": eps.public.num_rows}
 
 
-def _write_shards(out: Path, eps: tasks.EpisodeSet, *, root_seed: int, config_hash: str) -> None:
+def _write_shards(out: Path, eps: tasks.EpisodeSet, *, root_seed: int, config_hash: str,
+                  patrol_dir: Path) -> None:
     import pyarrow.compute as pc
+
+    frames = patrol_dir / "public" / "frames"
 
     for split in sorted(set(eps.public["split"].to_pylist())):
         in_split = pc.equal(eps.public["split"], split)
@@ -174,6 +190,10 @@ def _write_shards(out: Path, eps: tasks.EpisodeSet, *, root_seed: int, config_ha
         parquet_io.write_table(rows.take(order), shards.shard_path(out, "public", split, "history", 0),
                                schema="observation", tree="public", config_hash=config_hash,
                                extra={"seed_commitment": seeding.public_seed_commitment(root_seed)})
+        if frames.is_dir():  # rendered only on request (build-scene --frame-every)
+            ids = rows["frame_id"].to_pylist()
+            patrol.copy_frames(frames, ids, out / "public" / split / "frames")
+            patrol.copy_frames(patrol_dir / "private" / "frames", ids, out / "private" / split / "frames")
 
 
 def build_config(scene_id: str, *, external: bool,

@@ -41,6 +41,8 @@ class TaskParams:
     mechanism_window_s: tuple[float, float]
     protocol_mix: Mapping[str, float]
     vln_share: float
+    eqa_kind_mix: Mapping[str, float]  # EQA question kinds and their weights (tasks.py owns their use)
+    eqa_activity_window_s: float
     start_min_geodesic_m: float
     start_max_visible_fraction: float
     start_tries: int
@@ -81,6 +83,8 @@ class HouseholdWorlds:
     kept_receptacles: frozenset[str] = field(init=False)
     _rows: dict[str, dict[str, Any]] = field(init=False)
     slot_index: dict[str, int] = field(init=False)
+    _candidates: dict[str, list[str]] = field(init=False, default_factory=dict)  # object -> sorted receptacles
+    _state_ids: dict[str, str] = field(init=False, default_factory=dict)  # receptacle -> public state id
 
     def attach(self, index: SceneIndex) -> HouseholdWorlds:
         """Index the worlds, histories and goal viewpoints once for many queries."""
@@ -107,7 +111,17 @@ class HouseholdWorlds:
 
     def candidate_receptacles(self, object_id: str) -> list[str]:
         """The object's legal receptacles that the replay kept (sorted): its candidate states."""
-        return sorted(r for r in self._rows[object_id]["legal_receptacles"] if r in self.kept_receptacles)
+        if object_id not in self._candidates:
+            self._candidates[object_id] = sorted(r for r in self._rows[object_id]["legal_receptacles"]
+                                                 if r in self.kept_receptacles)
+        return list(self._candidates[object_id])
+
+    def state_id(self, receptacle_id: str) -> str:
+        """Public state id of a receptacle (:func:`receptacle_state_id`, keyed hash computed once)."""
+        sid = self._state_ids.get(receptacle_id)
+        if sid is None:
+            sid = self._state_ids[receptacle_id] = receptacle_state_id(self.root_seed, self.scene_id, receptacle_id)
+        return sid
 
 
 @dataclass
@@ -184,50 +198,210 @@ def _slot_table(index: SceneIndex) -> dict[str, np.ndarray]:
             "ext": s[["ext_x", "ext_y", "ext_z"]].to_numpy(dtype=np.float64)}
 
 
+#: Margin (metres) within which a field estimate of a geodesic is too close to a threshold
+#: to decide it, so the exact ``geodesic_many`` value is computed instead. The estimate and
+#: the exact value are the same sum of grid edges taken in another order; their rounding
+#: difference is below 1e-12 m for any path in a house, so 1e-6 m decides every other case
+#: exactly as the exact value would.
+DECIDE_MARGIN_M = 1e-6
+
+
+@dataclass(frozen=True)
+class Cells:
+    """Grid cells of m points, for field lookups and for exact geodesics.
+
+    ``rc`` (m, 2) each point's own cell (``world_to_cell``, may lie outside the grid),
+    ``inside`` (m,) bool, ``off`` (m,) metres to the own cell's centre (inf outside);
+    ``snap_rc``, ``snap_ok``, ``snap_off``: the same for the cell ``NavGrid.snap`` joins the
+    point to (what ``geodesic_many`` starts from; inf offset where it cannot snap).
+    """
+
+    rc: np.ndarray
+    inside: np.ndarray
+    off: np.ndarray
+    snap_rc: np.ndarray
+    snap_ok: np.ndarray
+    snap_off: np.ndarray
+
+
 class DistanceFields:
     """Geodesic distance fields to each slot and to its goal viewpoints, computed once per slot.
 
     Many queries share a target slot, so one multi-source field per slot turns every
-    start-pose and oracle-path check into a grid lookup.
+    start-pose and oracle-path check into a grid lookup. :meth:`to_viewpoints` adds the
+    viewpoints' own offsets from their cell centres through a virtual source node, so it
+    equals ``geodesic_many(start, viewpoints).min()`` (the same grid path, summed from the
+    other end) without one Dijkstra per start.
     """
+
+    _CELL_MEMO = 8  # recent point sets whose cells are kept (one start is looked up many times)
 
     def __init__(self, index: SceneIndex, slots: dict[str, np.ndarray], goals: GoalViewpoints) -> None:
         self.index, self.slots, self.goals = index, slots, goals
         self._to_slot: dict[int, np.ndarray] = {}
         self._to_goals: dict[int, np.ndarray] = {}
         self._to_receptacle: dict[str, np.ndarray] = {}
+        self._to_viewpoints: dict[bytes, np.ndarray] = {}
+        self._oracle: dict[int, np.ndarray] = {}  # slot -> to_viewpoints field of its goal viewpoints
+        self._slot_offset: dict[int, float] = {}
+        self._cells: dict[bytes, Cells] = {}
+        self._sym_graph = None
 
-    def _lookup(self, field: np.ndarray, xy: np.ndarray) -> np.ndarray:
-        xy = np.atleast_2d(xy)
-        rc = self.index.world_to_cell(xy)
-        ny, nx = field.shape
+    def cells(self, xy: np.ndarray | Cells) -> Cells:
+        """The :class:`Cells` of (m, 2) points (or (2,) one point); computed once for recent points."""
+        if isinstance(xy, Cells):
+            return xy
+        xy = np.atleast_2d(np.asarray(xy, dtype=np.float64))[:, :2]
+        key = xy.tobytes()
+        got = self._cells.get(key)
+        if got is not None:
+            return got
+        nav = self.index.nav
+        rc = nav.world_to_cell(xy)
+        ny, nx = nav.shape
         inside = (rc[:, 0] >= 0) & (rc[:, 0] < ny) & (rc[:, 1] >= 0) & (rc[:, 1] < nx)
-        out = np.full(len(xy), np.inf)
-        r, c = rc[inside, 0], rc[inside, 1]
-        out[inside] = field[r, c] + np.linalg.norm(xy[inside] - self.index.cell_to_world(rc[inside]), axis=1)
+        off = np.full(len(xy), np.inf)
+        off[inside] = np.linalg.norm(xy[inside] - nav.cell_to_world(rc[inside]), axis=1)
+        # A point on a navigable cell snaps to that cell (NavGrid.snap); only others need snap.
+        ok = inside.copy()
+        ok[inside] = nav.labels[rc[inside, 0], rc[inside, 1]] == nav.island
+        snap_rc, snap_off = rc.copy(), np.where(ok, off, np.inf)
+        todo = np.flatnonzero(~ok)
+        if len(todo):
+            rc2, ok2 = nav.snap(xy[todo])
+            snap_rc[todo], ok[todo] = rc2, ok2
+            good = todo[ok2]
+            snap_off[good] = np.linalg.norm(xy[good] - nav.cell_to_world(snap_rc[good]), axis=1)
+        got = Cells(rc, inside, off, snap_rc, ok, snap_off)
+        if len(self._cells) >= self._CELL_MEMO:
+            self._cells.pop(next(iter(self._cells)))
+        self._cells[key] = got
+        return got
+
+    def _lookup(self, field: np.ndarray, xy: np.ndarray | Cells) -> np.ndarray:
+        c = self.cells(xy)
+        out = np.full(len(c.rc), np.inf)
+        out[c.inside] = field[c.rc[c.inside, 0], c.rc[c.inside, 1]] + c.off[c.inside]
         return out
 
-    def to_slot(self, slot: int, xy: np.ndarray) -> np.ndarray:
-        """(m,) geodesic metres from each point to the slot's centre on the floor."""
+    def to_slot(self, slot: int, xy: np.ndarray | Cells) -> np.ndarray:
+        """(m,) geodesic metres from each point to the slot's centre on the floor (field estimate)."""
         if slot not in self._to_slot:
-            self._to_slot[slot] = self.index.distance_field(self.slots["xyz"][slot:slot + 1, :2])
+            self._to_slot[slot] = self.index.distance_field(self.slot_anchor(slot)[None])
         return self._lookup(self._to_slot[slot], xy)
 
-    def to_receptacle(self, receptacle_id: str, xy: np.ndarray) -> np.ndarray:
-        """(m,) geodesic metres to the nearest inspection viewpoint of a receptacle (public)."""
+    def slot_anchor(self, slot: int) -> np.ndarray:
+        """(2,) the floor point the slot is measured from (``NavGrid.floor_anchor``)."""
+        return self.index.nav.floor_anchor(self.slots["xyz"][slot, :2])[0][0]
+
+    def slot_offset(self, slot: int) -> float:
+        """Metres from the slot's centre to its floor anchor (inf when there is no floor).
+
+        ``to_slot + slot_offset`` is ``nav.geodesic_to_target`` to the slot, to rounding.
+        """
+        if slot not in self._slot_offset:
+            self._slot_offset[slot] = float(self.index.nav.floor_anchor(self.slots["xyz"][slot, :2])[1][0])
+        return self._slot_offset[slot]
+
+    def _receptacle_field(self, receptacle_id: str) -> np.ndarray:
         if receptacle_id not in self._to_receptacle:
             v = self.index.viewpoints_for(receptacle_id)[["x", "y"]].to_numpy(dtype=np.float64)
             self._to_receptacle[receptacle_id] = (self.index.distance_field(v) if len(v)
                                                   else np.full(self.index.nav.shape, np.inf))
-        return self._lookup(self._to_receptacle[receptacle_id], xy)
+        return self._to_receptacle[receptacle_id]
 
-    def to_goal(self, slot: int, xy: np.ndarray) -> np.ndarray:
-        """(m,) geodesic metres from each point to the nearest success viewpoint of the slot."""
+    def to_receptacle(self, receptacle_id: str, xy: np.ndarray | Cells) -> np.ndarray:
+        """(m,) geodesic metres to the nearest inspection viewpoint of a receptacle (public)."""
+        return self._lookup(self._receptacle_field(receptacle_id), xy)
+
+    def farthest_receptacle(self, receptacle_ids: list[str], xy: np.ndarray) -> float:
+        """max over ``receptacle_ids`` of ``to_receptacle(r, xy)`` for one point (-inf if none).
+
+        One cell lookup per receptacle: the cell offset is common to all of them and
+        rounding is monotone, so ``max(f_r) + offset == max(f_r + offset)`` exactly.
+        """
+        if not receptacle_ids:
+            return -np.inf
+        c = self.cells(xy)
+        if not c.inside[0]:
+            return np.inf
+        r, col = int(c.rc[0, 0]), int(c.rc[0, 1])
+        return float(max(self._receptacle_field(rid)[r, col] for rid in receptacle_ids) + c.off[0])
+
+    def to_goal(self, slot: int, xy: np.ndarray | Cells) -> np.ndarray:
+        """(m,) geodesic metres from each point to the nearest success viewpoint of the slot
+        (field estimate: short by the viewpoint's offset from its cell centre)."""
         if slot not in self._to_goals:
             v = self.goals.of(self.slots["id"][slot])
             self._to_goals[slot] = (self.index.distance_field(v[:, :2]) if len(v)
                                     else np.full(self.index.nav.shape, np.inf))
         return self._lookup(self._to_goals[slot], xy)
+
+    def to_viewpoints(self, viewpoints: np.ndarray, xy: np.ndarray | Cells) -> np.ndarray:
+        """(m,) geodesic metres from each point to the nearest of ``viewpoints`` (n, >=2).
+
+        Equal (to rounding) to ``nav.geodesic_many(point, viewpoints).min()``: both join
+        the ends to their snapped cells by straight offsets; inf when unreachable.
+        """
+        return self._at_snapped(self._viewpoint_field(viewpoints), xy)
+
+    def _viewpoint_field(self, viewpoints: np.ndarray) -> np.ndarray:
+        vxy = np.ascontiguousarray(np.atleast_2d(viewpoints)[:, :2], dtype=np.float64)
+        key = vxy.tobytes()
+        if key not in self._to_viewpoints:
+            self._to_viewpoints[key] = self._offset_field(vxy)
+        return self._to_viewpoints[key]
+
+    def _at_snapped(self, field: np.ndarray, xy: np.ndarray | Cells) -> np.ndarray:
+        c = self.cells(xy)
+        out = np.full(len(c.rc), np.inf)
+        ok = c.snap_ok
+        out[ok] = c.snap_off[ok] + field[c.snap_rc[ok, 0], c.snap_rc[ok, 1]]
+        return out
+
+    def _offset_field(self, vxy: np.ndarray) -> np.ndarray:
+        """(ny, nx) min over viewpoints of (offset to its snapped cell + grid geodesic from that cell).
+
+        A virtual node joined to each viewpoint's cell by an edge as long as that offset
+        makes this one Dijkstra run on the navigation graph.
+        """
+        import scipy.sparse as sp
+        from scipy.sparse.csgraph import dijkstra
+
+        nav = self.index.nav
+        out = np.full(nav.shape, np.inf)
+        c = self.cells(vxy)
+        if not c.snap_ok.any():
+            return out
+        nodes = nav._nodes(c.snap_rc[c.snap_ok])  # builds the navgrid's graph on first use
+        best: dict[int, float] = {}
+        for n, d in zip(nodes.tolist(), c.snap_off[c.snap_ok].tolist(), strict=True):
+            best[n] = min(d, best.get(n, np.inf))
+        if self._sym_graph is None:
+            # The navgrid keeps half of each undirected edge (dijkstra(directed=False)
+            # symmetrises per call); both halves once, plus an empty row and column for the
+            # virtual node, so each run here is a directed one on a graph built once.
+            g = nav._graph
+            sym = (g + g.T).tocsr()
+            sym.sort_indices()
+            self._sym_graph = (sym.data, sym.indices, np.append(sym.indptr, sym.indptr[-1]), g.shape[0])
+        data, indices, indptr, n = self._sym_graph
+        keys = sorted(best)
+        # The virtual node's row (the last) holds one edge per viewpoint cell.
+        graph = sp.csr_matrix((np.concatenate([data, [best[k] for k in keys]]),
+                               np.concatenate([indices, np.array(keys, dtype=indices.dtype)]),
+                               np.concatenate([indptr[:-1], [indptr[-1] + len(keys)]])), shape=(n + 1, n + 1))
+        dist = dijkstra(graph, directed=True, indices=n)[:n]
+        cells = nav._navigable_cells()
+        out[cells[:, 0], cells[:, 1]] = dist
+        return out
+
+    def oracle(self, slot: int, xy: np.ndarray | Cells) -> np.ndarray:
+        """(m,) oracle path metres: geodesic from each point to the slot's nearest success viewpoint."""
+        if slot not in self._oracle:
+            v = self.goals.of(self.slots["id"][slot])
+            self._oracle[slot] = self._viewpoint_field(v) if len(v) else np.full(self.index.nav.shape, np.inf)
+        return self._at_snapped(self._oracle[slot], xy)
 
 
 def candidate_states(hw: HouseholdWorlds, q: Query) -> list[str]:
@@ -244,7 +418,7 @@ def candidate_states(hw: HouseholdWorlds, q: Query) -> list[str]:
         msg = describe("target rests on a receptacle outside its legal set", record=q.object_id,
                        expected=f"one of {len(legal)} legal receptacles", found=sorted(truth - legal))
         raise GenerationError(msg)
-    states = sorted(receptacle_state_id(hw.root_seed, hw.scene_id, r) for r in legal)
+    states = sorted(hw.state_id(r) for r in legal)
     return [*states, UNKNOWN]
 
 
@@ -255,10 +429,21 @@ class GoalViewpoints:
         v = index.visibility
         good = v[v.visible_fraction >= index.params.success_visible_fraction]
         vps = index.viewpoints.set_index("viewpoint_id")
-        self.poses: dict[str, np.ndarray] = {}
-        for slot_id, rows in good.groupby("slot_id", sort=True):
-            ids = rows.viewpoint_id.tolist()
-            self.poses[slot_id] = vps.loc[ids, ["x", "y", "z", "yaw", "pitch"]].to_numpy(dtype=np.float64)
+        poses = vps[["x", "y", "z", "yaw", "pitch"]].to_numpy(dtype=np.float64)
+        at = vps.index.get_indexer(good.viewpoint_id)
+        if (at < 0).any():
+            bad = good.viewpoint_id.to_numpy()[at < 0][0]
+            msg = describe("visibility row names an unknown viewpoint", record=bad,
+                           expected="a viewpoint_id of the scene index", found=bad)
+            raise GenerationError(msg)
+        rows = poses[at]
+        # Group by slot keeping each slot's rows in table order (as a stable groupby does).
+        slot_ids = good.slot_id.to_numpy(dtype=object)
+        order = np.argsort(slot_ids, kind="stable")
+        keys, starts = np.unique(slot_ids[order], return_index=True)
+        bounds = [*starts.tolist(), len(order)]
+        self.poses: dict[str, np.ndarray] = {
+            str(k): rows[order[a:b]] for k, a, b in zip(keys, bounds[:-1], bounds[1:], strict=True)}
 
     def of(self, slot_id: str) -> np.ndarray:
         """(n, 5) x, y, z, yaw, pitch of the slot's success viewpoints (n may be 0)."""
@@ -272,7 +457,7 @@ def path_budget_m(hw: HouseholdWorlds, q: Query, params: TaskParams) -> float:
     distance to the true state; this one depends on the map, the start and the candidates.
     """
     start = np.asarray(q.start_pose[:2])
-    far = max(float(hw.fields.to_receptacle(r, start)[0]) for r in hw.candidate_receptacles(q.object_id))
+    far = hw.fields.farthest_receptacle(hw.candidate_receptacles(q.object_id), start)
     return params.path_budget_factor * far + params.path_budget_slack_m
 
 
@@ -301,28 +486,65 @@ def _may_see(index: SceneIndex, slots: dict[str, np.ndarray], pose: np.ndarray, 
 
 def choose_start(index: SceneIndex, fields: DistanceFields, q: Query, params: TaskParams,
                  rng: np.random.Generator) -> tuple[tuple[float, float, float, float] | None, str]:
-    """A start pose on the floor, >= 3 m geodesic from the target and not revealing it in any world."""
+    """A start pose on the floor, >= 3 m geodesic from the target and not revealing it in any world.
+
+    The first of ``start_tries`` random poses (in draw order) that passes every rule; the
+    cheap rules are checked first (field lookups, then the field-of-view test), so the
+    ray-cast visibility test runs only for a pose that passes the distance rules.
+    """
     placed = sorted({s for s in q.true_slots.values() if s != UNPLACED})
     if not placed:
         return None, "target_not_placed"
     slots, cam_h = fields.slots, index.params.camera_height_m
     xy = index.nav.random_points(params.start_tries, rng)
     yaws = rng.uniform(-np.pi, np.pi, params.start_tries)
-    far = np.all([fields.to_slot(s, xy) >= params.start_min_geodesic_m for s in placed], axis=0)
-    for k in np.flatnonzero(far):
+    pts = fields.cells(xy)
+    to_slot = {s: fields.to_slot(s, pts) for s in placed}
+    far = np.all([to_slot[s] >= params.start_min_geodesic_m for s in placed], axis=0)
+    cand = np.flatnonzero(far)
+    if len(cand) == 0:
+        return None, "no_valid_start"
+    # The field lookup is exact up to one cell; the distance rules are decided exactly: the
+    # start must be >= 3 m geodesic from the target and outside the success radius of every
+    # goal viewpoint (or the episode would be solved at its start). The estimates below equal
+    # the exact geodesics up to rounding; one too close to its threshold is recomputed exactly.
+    # The target is measured to its floor anchor (NavGrid.floor_anchor), as the audit does.
+    geo = {s: to_slot[s] + fields.slot_offset(s) for s in placed}
+    snappable = {s: np.isfinite(fields.slot_offset(s)) for s in placed}
+    orc = {s: fields.oracle(s, pts) for s in placed}
+    for k in cand:
+        exact = all(_decided(geo[s][k], params.start_min_geodesic_m,
+                             (lambda s=s, k=k: index.nav.geodesic_to_target(xy[k], slots["xyz"][s, :2]))
+                             if snappable[s] else None)
+                    >= params.start_min_geodesic_m
+                    and _decided(orc[s][k], params.success_radius_m,
+                                 lambda s=s, k=k: oracle_path_m(fields, xy[k], s)) > params.success_radius_m
+                    for s in placed)
+        if not exact:
+            continue
         z = float(index.nav.floor_height(xy[k:k + 1])[0]) + cam_h
         pose = np.array([xy[k, 0], xy[k, 1], z, yaws[k], 0.0])
         hidden = all(not _may_see(index, slots, pose, s)
-                     or index.object_visible_fraction(pose, slots["id"][s]) <= params.start_max_visible_fraction
+                     or _visible_fraction(index, slots, pose, s) <= params.start_max_visible_fraction
                      for s in placed)
-        # The field lookup is exact up to one cell; confirm the distance rules exactly. The
-        # start must also lie outside the success radius of every goal viewpoint, or the
-        # episode would be solved at its start.
-        exact = all(index.geodesic(xy[k], slots["xyz"][s, :2]) >= params.start_min_geodesic_m
-                    and oracle_path_m(fields, xy[k], s) > params.success_radius_m for s in placed)
-        if hidden and exact:
+        if hidden:
             return (float(xy[k, 0]), float(xy[k, 1]), float(z - cam_h), float(yaws[k])), ""
     return None, "no_valid_start"
+
+
+def _decided(estimate: float, threshold: float, exact) -> float:
+    """A geodesic to compare with ``threshold``: ``estimate`` (equal to it up to rounding)
+    when that decides the comparison or ``exact`` is None (the estimate is exact), else
+    ``exact()`` (not finite, or within :data:`DECIDE_MARGIN_M` of the threshold)."""
+    if exact is None or (np.isfinite(estimate) and abs(estimate - threshold) > DECIDE_MARGIN_M):
+        return float(estimate)
+    return float(exact())
+
+
+def _visible_fraction(index: SceneIndex, slots: dict[str, np.ndarray], pose: np.ndarray, slot: int) -> float:
+    """Ground-truth visible fraction of the slot's box from ``pose`` (box from the slot table)."""
+    x, y, z = slots["xyz"][slot]
+    return index.object_visible_fraction(pose, box=(x, y, z, slots["yaw"][slot], slots["ext"][slot]))
 
 
 def validate(hw: HouseholdWorlds, q: Query) -> str:

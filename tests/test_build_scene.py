@@ -172,7 +172,7 @@ def test_every_retained_episode_satisfies_the_validity_rules(built):
         assert len(ans["valid_viewpoints"]) >= 5  # (iii) at least one valid viewpoint
         sx, sy, sz, yaw = ep["start_pose"]
         assert index.is_navigable(np.array([[sx, sy]]))[0]  # (iv) on the floor,
-        assert index.geodesic(np.array([sx, sy]), np.array([x, y])) >= 3.0  # >= 3 m away,
+        assert index.nav.geodesic_to_target(np.array([sx, sy]), np.array([x, y])) >= 3.0  # >= 3 m away,
         cam = np.array([sx, sy, sz + index.params.camera_height_m, yaw, 0.0])
         assert index.object_visible_fraction(cam, slot.slot_id.iloc[0]) <= 0.02  # not revealing it
         vps = np.asarray(ans["valid_viewpoints"]).reshape(-1, 5)

@@ -70,3 +70,18 @@ def test_history_is_last_k_before_query():
     hist = memory.target_history(obs, "mug", 79.5, k=64)
     times = hist["t"].to_pylist()
     assert len(times) == 64 and times[-1] == 79.0 and times[0] == 16.0
+
+
+def test_history_index_columns_equal_the_table_rows():
+    """The index's arrays are the sorted log's values (strings as to_pylist gives them)."""
+    obs = _obs([{"object_id": o, "t": t, "state_id": s, "outcome": out}
+                for o, t, s, out in [("mug", 5.0, "a", "seen"), ("book", 1.0, "b", "notseen"),
+                                     ("mug", 2.0, "b", "notseen"), ("mug", 9.0, "a", "seen")]])
+    idx = memory.HistoryIndex(obs)
+    rows = idx.table.to_pylist()
+    assert [r["object_id"] for r in rows] == ["book", "mug", "mug", "mug"]
+    assert idx.state.tolist() == [r["state_id"] for r in rows]
+    assert idx.evidence.tolist() == [r["evidence_id"] for r in rows]
+    assert idx.seen.tolist() == [r["outcome"] == "seen" for r in rows]
+    assert idx.rows("mug", 5.0).tolist() == [1, 2] and idx.rows("mug", 9.0, since=3.0).tolist() == [2, 3]
+    assert idx.rows("cup", 9.0).tolist() == [] and idx.seen_rows("mug", 9.0).tolist() == [2, 3]
