@@ -22,7 +22,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pandas as pd
 import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from evoworld_build import parquet_io, schemas
@@ -96,6 +98,52 @@ def _cached_log(path: Path) -> pa.Table:
     return parquet_io.read_table(path, schema="observation")
 
 
+@dataclass(frozen=True)
+class EpisodeHistory:
+    """Every episode's ``history_evidence_ids`` flattened, for vectorised checks.
+
+    Entry ``m`` is the ``m``-th referenced evidence id overall; the ids of episode ``i`` are
+    entries ``offsets[i]:offsets[i + 1]`` in list order (a null list is empty).
+    """
+
+    offsets: np.ndarray  # (n_episodes + 1,) int64
+    ids: np.ndarray  # (m,) object: evidence ids
+    episode: np.ndarray  # (m,) int64: row of the episode in ``AuditInputs.public``
+    rows: np.ndarray  # (m,) int64: row in ``AuditInputs.history`` (-1: not in the public history)
+
+    @property
+    def lengths(self) -> np.ndarray:
+        return np.diff(self.offsets)
+
+
+def lookup(keys: Any, values: Any) -> np.ndarray:
+    """(len(values),) int64 position of each value among ``keys`` (-1 when absent).
+
+    The same as ``{k: i for i, k in enumerate(keys)}.get(v, -1)`` (the last of duplicate keys
+    wins), vectorised: an Arrow hash lookup over the reversed keys for strings (the first
+    match there is the last one here), a pandas index otherwise.
+    """
+    keys = np.asarray(keys, dtype=object)
+    values = np.asarray(values, dtype=object)
+    try:
+        k = pa.array(keys[::-1], type=pa.string())
+        v = pa.array(values, type=pa.string())
+    except (pa.ArrowInvalid, pa.ArrowTypeError):
+        return _lookup_pandas(keys, values)
+    idx = pc.index_in(v, value_set=k).fill_null(-1).to_numpy(zero_copy_only=False).astype(np.int64)
+    return np.where(idx >= 0, len(keys) - 1 - idx, -1).astype(np.int64)
+
+
+def _lookup_pandas(keys: np.ndarray, values: np.ndarray) -> np.ndarray:
+    index = pd.Index(keys)
+    if not index.is_unique:
+        keep = ~index.duplicated(keep="last")
+        pos = np.flatnonzero(keep)
+        found = index[keep].get_indexer(values)
+        return np.where(found >= 0, pos[np.maximum(found, 0)], -1).astype(np.int64)
+    return index.get_indexer(values).astype(np.int64)
+
+
 @dataclass
 class AuditInputs:
     """Everything one audit run reads.
@@ -132,6 +180,26 @@ class AuditInputs:
     @functools.cached_property
     def history_by_id(self) -> dict[str, int]:
         return {e: i for i, e in enumerate(self.history["evidence_id"].to_pylist())}
+
+    @functools.cached_property
+    def episode_history(self) -> EpisodeHistory:
+        """The public episodes' history references, flattened and resolved to history rows."""
+        col = self.public["history_evidence_ids"].combine_chunks() if self.public.num_rows else pa.array(
+            [], pa.list_(pa.string()))
+        lengths = pc.fill_null(pc.list_value_length(col), 0).to_numpy(zero_copy_only=False).astype(np.int64)
+        offsets = np.zeros(len(lengths) + 1, dtype=np.int64)
+        np.cumsum(lengths, out=offsets[1:])
+        ids = np.asarray(pc.list_flatten(col).to_pylist(), dtype=object)
+        episode = np.repeat(np.arange(len(lengths), dtype=np.int64), lengths)
+        rows = lookup(self.history["evidence_id"].to_pylist(), ids)
+        return EpisodeHistory(offsets, ids, episode, rows)
+
+    def column(self, name: str) -> list[Any]:
+        """``joined[name]`` as a list (cached): what the per-episode loops iterate over."""
+        cache = self.__dict__.setdefault("_columns", {})
+        if name not in cache:
+            cache[name] = self.joined[name].tolist()
+        return cache[name]
 
 
 # ---------------------------------------------------------------------------------------

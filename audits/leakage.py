@@ -26,6 +26,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import math
 import re
 from collections import defaultdict
@@ -33,6 +34,7 @@ from typing import Any
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from evoworld_build import params as manifest_params
@@ -41,12 +43,14 @@ from evoworld_build import schemas, seeding
 from . import seed_leak
 from .inputs import VARIANTS, AuditInputs
 from .results import Check, broadcast, episode_rows, row
-from .validity import _geodesics, _ids, _needs_private, true_slots
+from .validity import _needs_private, _world_groups, geodesic_table, true_slots
 
 FAMILY = "leakage"
 PAIR_FIELDS_EXEMPT = ("episode_id", "history_evidence_ids")
 WORLD_ID = re.compile(r"\bw_[0-9a-f]{16}\b|\bstatic:hh_[0-9a-f]{16}\b")
 HEX_ID = re.compile(r"^[a-z]+_([0-9a-f]+)$")
+#: Hex characters of an opaque id (seeding.opaque_id's default length, which tasks.py uses).
+ID_HEX = 16
 
 
 def _p(key: str) -> Any:
@@ -54,10 +58,13 @@ def _p(key: str) -> Any:
 
 
 def _episodes_in_file(inp: AuditInputs) -> dict[str, list[str]]:
-    out: dict[str, list[str]] = defaultdict(list)
-    for f, e in zip(inp.public["_file"].to_pylist(), inp.public["episode_id"].to_pylist(), strict=True):
-        out[f].append(e)
-    return out
+    cache = inp.__dict__.get("_episodes_in_file")
+    if cache is None:
+        cache = defaultdict(list)
+        for f, e in zip(inp.public["_file"].to_pylist(), inp.public["episode_id"].to_pylist(), strict=True):
+            cache[f].append(e)
+        inp.__dict__["_episodes_in_file"] = cache
+    return cache
 
 
 # ---------------------------------------------------------------------------------------
@@ -65,18 +72,22 @@ def _episodes_in_file(inp: AuditInputs) -> dict[str, list[str]]:
 
 def future_timestamps(inp: AuditInputs) -> list[dict[str, Any]]:
     j = inp.joined
+    eh = inp.episode_history
     t = inp.history["t"].to_numpy(zero_copy_only=False)
     files = inp.history["_file"].to_pylist()
-    by_id = inp.history_by_id
-    details, values = [], []
-    for _, r in j.iterrows():
-        late = [(e, t[by_id[e]], files[by_id[e]]) for e in _ids(r.history_evidence_ids)
-                if e in by_id and t[by_id[e]] > r.query_time]
-        values.append(len(late))
-        details.append(None if not late else
-                       f"{len(late)} history rows after the query time {r.query_time:.1f}: evidence {late[0][0]} "
-                       f"at t={late[0][1]:.1f} in {late[0][2]}")
-    return episode_rows(FAMILY, "future_timestamps", j.episode_id.tolist(), [v == 0 for v in values],
+    qt = j.query_time.to_numpy()
+    found = eh.rows >= 0
+    late = found & (np.where(found, t[np.maximum(eh.rows, 0)] if len(t) else np.nan, np.nan) > qt[eh.episode])
+    values = np.bincount(eh.episode[late], minlength=len(j)).astype(np.int64).tolist()
+    first = dict(zip(*np.unique(eh.episode[np.flatnonzero(late)], return_index=True), strict=True))
+    late_at = np.flatnonzero(late)
+    details: list[str | None] = [None] * len(j)
+    for i, k in first.items():
+        m = late_at[k]
+        e, h = eh.ids[m], eh.rows[m]
+        details[i] = (f"{values[i]} history rows after the query time {qt[i]:.1f}: evidence {e} "
+                      f"at t={t[h]:.1f} in {files[h]}")
+    return episode_rows(FAMILY, "future_timestamps", inp.column("episode_id"), [v == 0 for v in values],
                         details=details, values=values, threshold=0)
 
 
@@ -98,12 +109,16 @@ def private_columns(inp: AuditInputs) -> list[dict[str, Any]]:
     if any(f.endswith(".parquet") and "history" in f for f in bad_files):
         # A leaking history file leaks into every episode that references it.
         hist_files = {rel for rel in bad_files if "history" in rel}
-        hf = inp.history["_file"].to_pylist()
-        ev_file = dict(zip(inp.history["evidence_id"].to_pylist(), hf, strict=True))
-        for _, r in inp.joined.iterrows():
-            hit = {ev_file.get(e) for e in _ids(r.history_evidence_ids)} & hist_files
-            if hit:
-                failures.setdefault(r.episode_id, bad_files[sorted(hit)[0]])
+        eh = inp.episode_history
+        hf = np.asarray(inp.history["_file"].to_pylist(), dtype=object)
+        ref_file = np.where(eh.rows >= 0, hf[np.maximum(eh.rows, 0)] if len(hf) else None, None)
+        hit = [m for m, f in enumerate(ref_file.tolist()) if f in hist_files]
+        by_episode: dict[int, set[str]] = defaultdict(set)
+        for m in hit:
+            by_episode[int(eh.episode[m])].add(ref_file[m])
+        eids = inp.column("episode_id")
+        for i in sorted(by_episode):
+            failures.setdefault(eids[i], bad_files[sorted(by_episode[i])[0]])
     return broadcast(FAMILY, "private_columns", inp.episode_ids, failures, summary)
 
 
@@ -125,9 +140,87 @@ def _strings(value: Any) -> list[str]:
     return []
 
 
+def _flat_strings(col: pa.ChunkedArray) -> pa.Array | None:
+    """Every string a column holds (list columns flattened, nulls dropped), or None when
+    its values are not plain strings and the generic Python scan must read it."""
+    arr = col.combine_chunks() if isinstance(col, pa.ChunkedArray) else col
+    while pa.types.is_list(arr.type) or pa.types.is_large_list(arr.type) or pa.types.is_fixed_size_list(arr.type):
+        arr = arr.flatten()
+    if pa.types.is_string(arr.type) or pa.types.is_large_string(arr.type):
+        return arr.drop_null()
+    if pa.types.is_floating(arr.type) or pa.types.is_integer(arr.type) or pa.types.is_boolean(arr.type):
+        return pa.array([], pa.string())
+    return None
+
+
+def _private_hits(name: str, col: pa.ChunkedArray, tokens: set[str], token_array: pa.Array) -> set[tuple[str, str]]:
+    """(column, value) of every string in ``col`` that is a private token or holds a world id.
+
+    Vectorised: exact tokens with ``is_in``; world ids with an RE2 prefilter (its ASCII
+    ``\\b`` matches wherever Python's Unicode ``\\b`` does, and more) confirmed by WORLD_ID.
+    """
+    flat = _flat_strings(col)
+    if flat is None:
+        return {(name, s) for v in col.to_pylist() for s in _strings(v) if s in tokens or WORLD_ID.search(s)}
+    if len(flat) == 0:
+        return set()
+    hits = set()
+    exact = pc.is_in(flat, value_set=token_array) if len(token_array) else None
+    if exact is not None and pc.any(exact).as_py():
+        hits.update((name, s) for s in pc.filter(flat, exact).to_pylist())
+    maybe = pc.match_substring_regex(flat, WORLD_ID.pattern)
+    if pc.any(maybe).as_py():
+        hits.update((name, s) for s in pc.filter(flat, maybe).to_pylist() if WORLD_ID.search(s))
+    return hits
+
+
+def _answer_in_public(j, eh, pub_cols: list[str]) -> dict[int, list[str]]:
+    """Row -> public columns whose value holds the row's own answer (``current_state``):
+    as one of its strings, or inside a text value. Vectorised per column."""
+    cur = j["current_state"].tolist()
+    is_str = np.array([isinstance(c, str) for c in cur], dtype=bool)
+    cur_arr = np.asarray(cur, dtype=object)
+    n = len(cur)
+    exact: dict[str, np.ndarray] = {}
+    inside: dict[str, np.ndarray] = {}
+    for c in pub_cols:
+        if c not in j.columns:
+            continue
+        values = j[c].tolist()
+        if c == "history_evidence_ids":
+            # The flattened references are this column (the public table's, row for row).
+            ids = eh.ids
+            if len(ids):
+                m = np.array([isinstance(x, str) for x in ids.tolist()], dtype=bool) & (ids == cur_arr[eh.episode])
+                exact[c] = np.bincount(eh.episode[m], minlength=n) > 0
+            else:
+                exact[c] = np.zeros(n, dtype=bool)
+        elif all(v is None or isinstance(v, str | float | int) for v in values):
+            if not any(isinstance(v, str) for v in values):  # numbers: hold no strings
+                exact[c] = inside[c] = np.zeros(n, dtype=bool)
+                continue
+            exact[c] = (np.asarray(values, dtype=object) == cur_arr) & is_str
+        else:
+            exact[c] = np.array([isinstance(s, str) and s in _strings(v) for v, s in zip(values, cur, strict=True)],
+                                dtype=bool)
+        inside[c] = np.array([isinstance(v, str) and isinstance(s, str) and s in v
+                              for v, s in zip(values, cur, strict=True)], dtype=bool)
+    out: dict[int, list[str]] = {}
+    any_hit = np.zeros(n, dtype=bool)
+    for c in exact:
+        any_hit |= exact[c] | (inside[c] & (c != "current_state"))
+    for i in np.flatnonzero(any_hit & is_str):
+        where = [c for c in exact if exact[c][i]]
+        where += [c for c in exact if inside[c][i] and c != "current_state" and c not in where]
+        if where:
+            out[int(i)] = where
+    return out
+
+
 def private_values(inp: AuditInputs) -> list[dict[str, Any]]:
     j = inp.joined
     tokens = _private_tokens(inp)
+    token_array = pa.array(sorted(tokens), pa.string())
     summary, failures = [], {}
     # 1) Private ids anywhere in public data (exact values, and world ids inside any text).
     for f in inp.files:
@@ -137,10 +230,7 @@ def private_values(inp: AuditInputs) -> list[dict[str, Any]]:
             for name in t.column_names:
                 col = t.column(name)
                 if pa.types.is_string(col.type) or pa.types.is_list(col.type):
-                    for v in col.to_pylist():
-                        for s in _strings(v):
-                            if s in tokens or WORLD_ID.search(s):
-                                hits.add((name, s))
+                    hits |= _private_hits(name, col, tokens, token_array)
         else:
             text = f.path.read_bytes().decode("utf-8", "replace")
             hits = {("text", m) for m in WORLD_ID.findall(text)} | {("text", s) for s in tokens if s in text}
@@ -153,19 +243,41 @@ def private_values(inp: AuditInputs) -> list[dict[str, Any]]:
     # 2) The episode's own answer outside candidate_states.
     if "current_state" in j.columns:
         pub_cols = [c for c in schemas.columns_with("episode_public", "public") if c != "candidate_states"]
-        for _, r in j.iterrows():
-            if not isinstance(r.current_state, str):
-                continue
-            where = [c for c in pub_cols if c in j.columns and r.current_state in _strings(r[c])]
-            where += [c for c in pub_cols if c in j.columns and isinstance(r[c], str) and c != "current_state"
-                      and r.current_state in r[c] and c not in where]
-            if where:
-                failures.setdefault(r.episode_id, f"the answer {r.current_state} appears in public column(s) "
-                                                  f"{where} of {r._file}")
-    return broadcast(FAMILY, "private_values", j.episode_id.tolist(), failures, summary)
+        eids, files = inp.column("episode_id"), inp.column("_file")
+        for i, where in _answer_in_public(j, inp.episode_history, pub_cols).items():
+            failures.setdefault(eids[i], f"the answer {j.current_state.iat[i]} appears in public column(s) "
+                                         f"{where} of {files[i]}")
+    return broadcast(FAMILY, "private_values", inp.column("episode_id"), failures, summary)
 
 
-# -- adversarial predictors ------------------------------------------------------------------
+def _codes(v: np.ndarray) -> tuple[np.ndarray, int]:
+    """Codes of ``v``'s values as strings, in sorted string order, and how many there are."""
+    u, inv = np.unique(np.asarray(v).astype(str), return_inverse=True)
+    return inv.reshape(-1).astype(np.int64), len(u)
+
+
+def _gain_from_codes(xi: np.ndarray, nx: int, yi: np.ndarray, ny: int, fold: np.ndarray | list) -> float:
+    """:func:`_heldout_gain` on precomputed codes (labels ``yi`` in sorted label order).
+
+    ``fold`` is the 0/1 fold array or its :func:`_fold_split` (index arrays computed once).
+    """
+    gains = []
+    for tr, te in (_fold_split(fold) if isinstance(fold, np.ndarray) else fold):
+        counts = np.bincount(xi[tr] * ny + yi[tr], minlength=nx * ny).reshape(nx, ny)
+        major = int(np.bincount(yi[tr], minlength=ny).argmax())
+        best = np.where(counts.sum(axis=1) > 0, counts.argmax(axis=1), major)
+        gains.append(float(np.mean(best[xi[te]] == yi[te]) - np.mean(yi[te] == major)))
+    return float(np.mean(gains)) if gains else 0.0
+
+
+def _fold_split(fold: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(train rows, test rows) of each fold 0, 1 that has both."""
+    out = []
+    for f in (0, 1):
+        tr, te = np.flatnonzero(fold != f), np.flatnonzero(fold == f)
+        if len(tr) and len(te):
+            out.append((tr, te))
+    return out
 
 
 def _heldout_gain(x: np.ndarray, y: np.ndarray, fold: np.ndarray) -> float:
@@ -175,19 +287,17 @@ def _heldout_gain(x: np.ndarray, y: np.ndarray, fold: np.ndarray) -> float:
     Vectorised with a (feature value x label) count table, so a release-size audit stays
     linear in the number of episodes. Ties go to the first label in sorted order.
     """
-    xs, xi = np.unique(np.asarray(x).astype(str), return_inverse=True)
-    ys, yi = np.unique(np.asarray(y).astype(str), return_inverse=True)
-    gains = []
-    for f in (0, 1):
-        tr, te = fold != f, fold == f
-        if not tr.any() or not te.any():
-            continue
-        counts = np.zeros((len(xs), len(ys)), dtype=np.int64)
-        np.add.at(counts, (xi[tr], yi[tr]), 1)
-        major = int(np.bincount(yi[tr], minlength=len(ys)).argmax())
-        best = np.where(counts.sum(axis=1) > 0, counts.argmax(axis=1), major)
-        gains.append(float(np.mean(best[xi[te]] == yi[te]) - np.mean(yi[te] == major)))
-    return float(np.mean(gains)) if gains else 0.0
+    xi, nx = _codes(x)
+    yi, ny = _codes(y)
+    return _gain_from_codes(xi, nx, yi, ny, fold)
+
+
+def _hex_parts(values: list) -> tuple[list[str], list[str], list[str]]:
+    hexes = []
+    for v in values:
+        m = HEX_ID.match(v) if isinstance(v, str) else None
+        hexes.append(m.group(1) if m else "")
+    return [h[:1] for h in hexes], [h[:2] for h in hexes], [h[-1:] for h in hexes]
 
 
 def _features(inp: AuditInputs, j) -> dict[str, np.ndarray]:
@@ -197,10 +307,10 @@ def _features(inp: AuditInputs, j) -> dict[str, np.ndarray]:
     feats = {f"row_mod_{m}": rows % m for m in _p("row_moduli")}
     feats["row_position_decile"] = np.floor(10 * rows / np.maximum(n_in, 1)).astype(int)
     for col in ("episode_id", "query_id", "pair_group_id"):
-        hexes = [HEX_ID.match(v).group(1) if isinstance(v, str) and HEX_ID.match(v) else "" for v in j[col]]
-        feats[f"{col}_hex1"] = np.array([h[:1] for h in hexes], dtype=object)
-        feats[f"{col}_hex2"] = np.array([h[:2] for h in hexes], dtype=object)
-        feats[f"{col}_last_hex"] = np.array([h[-1:] for h in hexes], dtype=object)
+        h1, h2, last = _hex_parts(j[col].tolist())
+        feats[f"{col}_hex1"] = np.array(h1, dtype=object)
+        feats[f"{col}_hex2"] = np.array(h2, dtype=object)
+        feats[f"{col}_last_hex"] = np.array(last, dtype=object)
     feats["file_name"] = j["_file"].to_numpy(dtype=object)
     feats["file_size"] = np.array([sizes.get(f, -1) for f in j["_file"]], dtype=object)
     return feats
@@ -212,8 +322,10 @@ def _targets(j) -> dict[str, np.ndarray]:
         if c in j.columns and j[c].notna().any():
             out[c] = j[c].fillna("none").to_numpy(dtype=object)
     if "current_state" in j.columns:
-        pos = [list(c).index(s) if c is not None and s in list(c) else -1
-               for c, s in zip(j.candidate_states, j.current_state, strict=True)]
+        pos = []
+        for c, s in zip(j.candidate_states.tolist(), j.current_state.tolist(), strict=True):
+            cands = list(c) if c is not None else None
+            pos.append(cands.index(s) if cands is not None and s in cands else -1)
         out["answer_position"] = np.array(pos, dtype=object)
     return out
 
@@ -231,16 +343,21 @@ def answer_correlation(inp: AuditInputs) -> list[dict[str, Any]]:
     fold = np.array([q_fold[q] for q in j.query_id], dtype=np.int64)
     n_perm, min_gain, margin = int(_p("adversarial_permutations")), float(_p("adversarial_min_gain")), float(
         _p("adversarial_margin"))
+    feat_codes = {name: _codes(x) for name, x in feats.items()}
+    split = _fold_split(fold)
     summary, leaks = [], []
     for tname, y in sorted(targets.items()):
         perms = [g.permutation(len(y)) for _ in range(n_perm)]
-        for fname, x in sorted(feats.items()):
+        # y[p] has y's label set, so its codes are yi[p]: code the labels once.
+        yi, ny = _codes(y)
+        for fname in sorted(feats):
             if fname in ("file_name", "file_size") and tname != "world_variant":
                 # One file per (split, protocol): a file's answers may legitimately differ in
                 # distribution (days, protocols); the hidden regime must not.
                 continue
-            gain = _heldout_gain(x, y, fold)
-            null = max(_heldout_gain(x, y[p], fold) for p in perms)
+            xi, nx = feat_codes[fname]
+            gain = _gain_from_codes(xi, nx, yi, ny, split)
+            null = max(_gain_from_codes(xi, nx, yi[p], ny, split) for p in perms)
             thr = max(min_gain, null + margin)
             ok = gain <= thr
             summary.append(row(FAMILY, "answer_correlation", ok, value=gain, threshold=thr,
@@ -249,7 +366,137 @@ def answer_correlation(inp: AuditInputs) -> list[dict[str, Any]]:
             if not ok:
                 leaks.append(f"{fname} predicts {tname} (held-out gain {gain:.2f} > {thr:.2f})")
     failures = {e: "; ".join(leaks[:3]) for e in j.episode_id} if leaks else {}
-    return broadcast(FAMILY, "answer_correlation", j.episode_id.tolist(), failures, summary)
+    return broadcast(FAMILY, "answer_correlation", inp.column("episode_id"), failures, summary)
+
+
+def _payload(*parts: Any) -> bytes:
+    """The message :func:`seeding.opaque_id` hashes for ``parts`` (checked against it below)."""
+    return "\x1f".join(f"{type(p).__name__}:{p}" for p in parts).encode()
+
+
+def _keyed_hex(secret: bytes) -> Any:
+    """``payload -> HMAC-SHA256(secret, payload).hexdigest()``, with the key pads hashed once
+    (RFC 2104), for the ~10^6 ids the derivability search recomputes."""
+    key = hashlib.sha256(secret).digest() if len(secret) > 64 else secret
+    key = key.ljust(64, b"\0")
+    inner = hashlib.sha256(bytes(b ^ 0x36 for b in key))
+    outer = hashlib.sha256(bytes(b ^ 0x5C for b in key))
+
+    def hexdigest(payload: bytes) -> str:
+        i = inner.copy()
+        i.update(payload)
+        o = outer.copy()
+        o.update(i.digest())
+        return o.hexdigest()
+
+    hexdigest.inner, hexdigest.outer = inner, outer  # the pads, for the inlined loop
+    return hexdigest
+
+
+class _GroupIds:
+    """The ids tasks.py would give query ``i`` of one (scene, household) under one secret,
+    built as :func:`seeding.opaque_id` builds them (checked against it by :meth:`verified`)."""
+
+    def __init__(self, keyed: Any, secret: bytes, scene: str, hh: str, fams: list[str]) -> None:
+        self.keyed, self.secret, self.scene, self.hh, self.fams = keyed, secret, scene, hh, fams
+        self.pre = {kind: _payload(scene, hh, kind) + b"\x1f" for kind in ("query", "group", "episode")}
+        self.suf_g = [b"\x1f" + _payload(fam) for fam in fams]
+        self.suf_e = [[b"\x1f" + _payload(fam, v) for v in VARIANTS] for fam in fams]
+
+    def query(self, i: int) -> str:
+        return "q_" + self.keyed(self.pre["query"] + _payload(i))[:ID_HEX]
+
+    def group(self, i: int, f: int) -> str:
+        return "pg_" + self.keyed(self.pre["group"] + _payload(i) + self.suf_g[f])[:ID_HEX]
+
+    def episode(self, i: int, f: int, v: int) -> str:
+        return "ep_" + self.keyed(self.pre["episode"] + _payload(i) + self.suf_e[f][v])[:ID_HEX]
+
+    def verified(self, indices: tuple[int, ...]) -> bool:
+        """The fast ids equal seeding.opaque_id's at these query indices (else use that)."""
+        s, sc, hh = self.secret, self.scene, self.hh
+        return all(
+            self.query(i) == seeding.opaque_id(s, sc, hh, "query", i, prefix="q_")
+            and all(self.group(i, f) == seeding.opaque_id(s, sc, hh, "group", i, fam, prefix="pg_")
+                    and all(self.episode(i, f, k) == seeding.opaque_id(s, sc, hh, "episode", i, fam, v, prefix="ep_")
+                            for k, v in enumerate(VARIANTS))
+                    for f, fam in enumerate(self.fams))
+            for i in indices)
+
+
+class _SlowGroupIds(_GroupIds):
+    """The same ids straight from :func:`seeding.opaque_id` (if the fast path ever disagrees)."""
+
+    def query(self, i: int) -> str:
+        return seeding.opaque_id(self.secret, self.scene, self.hh, "query", i, prefix="q_")
+
+    def group(self, i: int, f: int) -> str:
+        return seeding.opaque_id(self.secret, self.scene, self.hh, "group", i, self.fams[f], prefix="pg_")
+
+    def episode(self, i: int, f: int, v: int) -> str:
+        return seeding.opaque_id(self.secret, self.scene, self.hh, "episode", i, self.fams[f], VARIANTS[v],
+                                 prefix="ep_")
+
+
+def _digest_keys(ids: set[str], prefix: str) -> dict[bytes, str]:
+    """First ID_HEX / 2 digest bytes -> id, for the ids that have the form an opaque id with
+    ``prefix`` has (no other id can equal a recomputed one)."""
+    pat = re.compile(rf"^{re.escape(prefix)}([0-9a-f]{{{ID_HEX}}})$")
+    out = {}
+    for x in ids:
+        m = pat.match(x) if isinstance(x, str) else None
+        if m:
+            out[bytes.fromhex(m.group(1))] = x
+    return out
+
+
+def _derivable_hits(ids: _GroupIds, n_idx: int, q: set[str], pg: set[str], ep: set[str]) -> Any:
+    """Yield ``(i, kind, family index, variant index, id)`` for every recomputed id (query
+    indices 0..n_idx-1; per index the query id, then per family the pair group id and its
+    three episode ids, the order the check tests them) that is in the public id sets.
+
+    The fast path inlines the HMAC and compares raw digest prefixes with the ids' (about
+    10^6 ids per full-size scene); _SlowGroupIds recomputes each id with seeding.opaque_id.
+    """
+    n_f, n_v = len(ids.fams), len(VARIANTS)
+    if type(ids) is not _GroupIds:
+        for i in range(n_idx):
+            if (x := ids.query(i)) in q:
+                yield i, "query", -1, -1, x
+            for f in range(n_f):
+                if (x := ids.group(i, f)) in pg:
+                    yield i, "group", f, -1, x
+                for k in range(n_v):
+                    if (x := ids.episode(i, f, k)) in ep:
+                        yield i, "episode", f, k, x
+        return
+    n_b = ID_HEX // 2
+    kq, kg, ke = _digest_keys(q, "q_"), _digest_keys(pg, "pg_"), _digest_keys(ep, "ep_")
+    inner, outer = ids.keyed.inner, ids.keyed.outer
+    pre_q, pre_g, pre_e = ids.pre["query"], ids.pre["group"], ids.pre["episode"]
+    suf_g, suf_e = ids.suf_g, ids.suf_e
+    for i in range(n_idx):
+        ib = _payload(i)
+        h = inner.copy()
+        h.update(pre_q + ib)
+        o = outer.copy()
+        o.update(h.digest())
+        if (d := o.digest()[:n_b]) in kq:
+            yield i, "query", -1, -1, kq[d]
+        for f in range(n_f):
+            h = inner.copy()
+            h.update(pre_g + ib + suf_g[f])
+            o = outer.copy()
+            o.update(h.digest())
+            if (d := o.digest()[:n_b]) in kg:
+                yield i, "group", f, -1, kg[d]
+            for k, se in enumerate(suf_e[f]):
+                h = inner.copy()
+                h.update(pre_e + ib + se)
+                o = outer.copy()
+                o.update(h.digest())
+                if (d := o.digest()[:n_b]) in ke:
+                    yield i, "episode", f, k, ke[d]
 
 
 def ids_not_public_derivable(inp: AuditInputs) -> list[dict[str, Any]]:
@@ -259,32 +506,36 @@ def ids_not_public_derivable(inp: AuditInputs) -> list[dict[str, Any]]:
     fams = sorted(set(j.task_type))
     n_idx = max(int(_p("id_index_search")), 4 * len(q))
     summary, failures = [], {}
+    groups = []
+    for key, grp in j.groupby(["scene_id", "household_id"]):
+        by_q, by_g = defaultdict(list), defaultdict(list)
+        for e, qq, gg in zip(grp.episode_id.tolist(), grp.query_id.tolist(), grp.pair_group_id.tolist(), strict=True):
+            by_q[qq].append(e)
+            by_g[gg].append(e)
+        groups.append((key, by_q, by_g))
     for seed in _p("public_seeds"):
         secret = seeding.id_secret(int(seed))
+        keyed = _keyed_hex(secret)
         hits = 0
-        for (scene, hh), grp in j.groupby(["scene_id", "household_id"]):
-            for i in range(n_idx):
-                qid = seeding.opaque_id(secret, scene, hh, "query", i, prefix="q_")
-                if qid in q:
-                    hits += 1
-                    failures.update({e: f"query_id {qid} is recomputable from the public seed {seed}"
-                                     for e in grp.episode_id[grp.query_id == qid]})
-                for fam in fams:
-                    gid = seeding.opaque_id(secret, scene, hh, "group", i, fam, prefix="pg_")
-                    if gid in pg:
-                        hits += 1
-                        failures.update({e: f"pair_group_id {gid} is recomputable from the public seed {seed}"
-                                         for e in grp.episode_id[grp.pair_group_id == gid]})
-                    for v in VARIANTS:
-                        eid = seeding.opaque_id(secret, scene, hh, "episode", i, fam, v, prefix="ep_")
-                        if eid in ep:
-                            hits += 1
-                            failures[eid] = (f"episode_id is recomputable from the public seed {seed} "
-                                             f"(query {i}, {fam}, {v} world)")
+        for (scene, hh), by_q, by_g in groups:
+            ids = _GroupIds(keyed, secret, scene, hh, fams)
+            if not ids.verified((0, n_idx - 1)):
+                ids = _SlowGroupIds(keyed, secret, scene, hh, fams)
+            for i, kind, f, k, x in _derivable_hits(ids, n_idx, q, pg, ep):
+                hits += 1
+                if kind == "query":
+                    failures.update({e: f"query_id {x} is recomputable from the public seed {seed}"
+                                     for e in by_q.get(x, [])})
+                elif kind == "group":
+                    failures.update({e: f"pair_group_id {x} is recomputable from the public seed {seed}"
+                                     for e in by_g.get(x, [])})
+                else:
+                    failures[x] = (f"episode_id is recomputable from the public seed {seed} "
+                                   f"(query {i}, {fams[f]}, {VARIANTS[k]} world)")
         summary.append(row(FAMILY, "ids_not_public_derivable", hits == 0, value=hits, threshold=0,
                            detail=f"public seed {seed}: {hits} ids recomputed from public inputs "
                                   f"(query indices 0..{n_idx - 1})"))
-    return broadcast(FAMILY, "ids_not_public_derivable", j.episode_id.tolist(), failures, summary)
+    return broadcast(FAMILY, "ids_not_public_derivable", inp.column("episode_id"), failures, summary)
 
 
 def cross_split_duplicates(inp: AuditInputs) -> list[dict[str, Any]]:
@@ -292,17 +543,46 @@ def cross_split_duplicates(inp: AuditInputs) -> list[dict[str, Any]]:
     near = (j.scene_id + "|" + j.object_id + "|" + (j.query_time // 3600).astype(int).astype(str))
     keys = {"pair_group_id": j.pair_group_id, "query_id": j.query_id, "near_duplicate(object, hour)": near}
     summary, failures = [], {}
+    eids = inp.column("episode_id")
     for name, col in keys.items():
         splits = j.groupby(col)["split"].nunique()
         multi = splits[splits > 1].index
         summary.append(row(FAMILY, "cross_split_duplicates", len(multi) == 0, value=len(multi), threshold=0,
                            detail=f"{len(multi)} {name} groups in more than one split"
                                   + (f", e.g. {multi[0]}" if len(multi) else "")))
-        for i in np.flatnonzero(col.isin(multi).to_numpy()):
-            r = j.iloc[i]
-            others = sorted(set(j.split[col == col.iloc[i]]))
-            failures.setdefault(r.episode_id, f"{name} {col.iloc[i]} appears in splits {others}")
-    return broadcast(FAMILY, "cross_split_duplicates", j.episode_id.tolist(), failures, summary)
+        rows = np.flatnonzero(col.isin(multi).to_numpy())
+        if not len(rows):
+            continue
+        sub = j.iloc[rows]
+        split_sets = {k: sorted(set(g)) for k, g in sub.groupby(col.iloc[rows].to_numpy(), sort=False)["split"]}
+        values = col.iloc[rows].tolist()
+        for i, v in zip(rows, values, strict=True):
+            failures.setdefault(eids[i], f"{name} {v} appears in splits {split_sets[v]}")
+    return broadcast(FAMILY, "cross_split_duplicates", inp.column("episode_id"), failures, summary)
+
+
+def _last_event_rows(obj: np.ndarray, t: np.ndarray, q_obj: list, q_t: np.ndarray) -> np.ndarray:
+    """(m,) largest event row (file order) of object ``q_obj[k]`` with ``t <= q_t[k]``; -1 if none.
+
+    Equal to ``np.flatnonzero((obj == q_obj[k]) & (t <= q_t[k]))[-1]``, for all k at once: per
+    object, events sorted by time with a running maximum of their row.
+    """
+    out = np.full(len(q_obj), -1, dtype=np.int64)
+    q_obj = np.asarray(q_obj, dtype=object)
+    by_obj: dict[Any, list[int]] = defaultdict(list)
+    for k, o in enumerate(obj.tolist()):
+        by_obj[o].append(k)
+    for o, ev_rows in by_obj.items():
+        q = np.flatnonzero(q_obj == o)
+        if not len(q):
+            continue
+        ev_rows = np.asarray(ev_rows, dtype=np.int64)
+        order = np.argsort(t[ev_rows], kind="stable")
+        ts, running = t[ev_rows][order], np.maximum.accumulate(ev_rows[order])
+        k = np.searchsorted(ts, q_t[q], side="right")  # events with t <= the query time
+        has = (k > 0) & ~np.isnan(q_t[q])  # a NaN time precedes no event (t <= NaN is false)
+        out[q[has]] = running[k[has] - 1]
+    return out
 
 
 def transition_groups_within_split(inp: AuditInputs) -> list[dict[str, Any]]:
@@ -311,7 +591,9 @@ def transition_groups_within_split(inp: AuditInputs) -> list[dict[str, Any]]:
         return r
     j = inp.joined
     keys = np.full(len(j), "", dtype=object)
-    for (scene, variant), grp in j.groupby(["scene_id", "world_variant"]):
+    qt = j.query_time.to_numpy(dtype=np.float64)
+    objs = inp.column("object_id")
+    for scene, variant, rows in _world_groups(inp):
         sd = inp.scenes.get(scene)
         if sd is None:
             continue
@@ -321,20 +603,21 @@ def transition_groups_within_split(inp: AuditInputs) -> list[dict[str, Any]]:
         obj = np.asarray(ev["object_id"].to_pylist(), dtype=object)
         t = ev["t"].to_numpy(zero_copy_only=False)
         idx = ev["event_index"].to_numpy(zero_copy_only=False)
-        for i in grp.index:
-            m = np.flatnonzero((obj == j.at[i, "object_id"]) & (t <= j.at[i, "query_time"]))
-            if len(m):
-                keys[i] = f"{scene}|{variant}|{int(idx[m[-1]])}"
+        last = _last_event_rows(obj, t, [objs[i] for i in rows], qt[rows])
+        for i, m in zip(rows, last, strict=True):
+            if m >= 0:
+                keys[i] = f"{scene}|{variant}|{int(idx[m])}"
     ser = j.assign(_tk=keys)
     ser = ser[ser._tk != ""]
     n_split = ser.groupby("_tk")["split"].nunique()
     multi = set(n_split[n_split > 1].index)
-    failures = {r.episode_id: f"transition {r._tk} is asked about in splits "
-                              f"{sorted(set(ser.split[ser._tk == r._tk]))}"
-                for _, r in ser[ser._tk.isin(multi)].iterrows()}
+    bad = ser[ser._tk.isin(multi)]
+    split_sets = {k: sorted(set(g)) for k, g in bad.groupby("_tk", sort=False)["split"]}
+    failures = {e: f"transition {k} is asked about in splits {split_sets[k]}"
+                for e, k in zip(bad.episode_id.tolist(), bad._tk.tolist(), strict=True)}
     summary = [row(FAMILY, "transition_groups_within_split", not multi, value=len(multi), threshold=0,
                    detail=f"{len(multi)} hidden transitions queried from more than one split")]
-    return broadcast(FAMILY, "transition_groups_within_split", j.episode_id.tolist(), failures, summary)
+    return broadcast(FAMILY, "transition_groups_within_split", inp.column("episode_id"), failures, summary)
 
 
 def _canon(v: Any) -> Any:
@@ -347,65 +630,110 @@ def _canon(v: Any) -> Any:
     return v
 
 
+def _canon_codes(values: list) -> np.ndarray:
+    """(n,) int codes with equal codes exactly where ``repr(_canon(v))`` is equal.
+
+    Strings and None code by value; floats by their bits (``repr`` tells every float apart,
+    -0.0 from 0.0 included; NaN canonicalises to None); anything else by its canonical repr.
+    """
+    keys = []
+    for v in values:
+        if v is None or type(v) is str:
+            keys.append(("s", v))
+        elif type(v) is float:
+            keys.append(("s", None) if math.isnan(v) else ("f", v, math.copysign(1.0, v)))
+        else:
+            keys.append(("r", repr(_canon(v))))
+    codes: dict[Any, int] = {}
+    out = np.empty(len(keys), dtype=np.int64)
+    for k, key in enumerate(keys):
+        out[k] = codes.setdefault(key, len(codes))
+    return out
+
+
 def paired_variants_consistent(inp: AuditInputs) -> list[dict[str, Any]]:
     j = inp.joined
     fields = [c for c in schemas.columns_with("episode_public", "public")
               if c in j.columns and c not in PAIR_FIELDS_EXEMPT]
     failures, n_bad = {}, 0
     has_private = "world_variant" in j.columns and j.world_variant.notna().any()
-    for gid, grp in j.groupby("pair_group_id"):
+    groups = j.groupby("pair_group_id", sort=True).indices  # null group ids form no group
+    gids = sorted(groups)
+    if not gids:
+        return broadcast(FAMILY, "paired_variants_consistent", inp.column("episode_id"), failures,
+                         [row(FAMILY, "paired_variants_consistent", True, value=0, threshold=0,
+                              detail=f"0 inconsistent pair groups of {j.pair_group_id.nunique()}")])
+    members = [np.asarray(groups[g], dtype=np.int64) for g in gids]
+    order = np.concatenate(members)
+    starts = np.cumsum([0] + [len(m) for m in members[:-1]])
+    sizes = np.array([len(m) for m in members])
+    # A field differs within a group where its canonical codes are not all equal.
+    differs = {}
+    for c in fields:
+        codes = _canon_codes(j[c].tolist())[order]
+        differs[c] = np.minimum.reduceat(codes, starts) != np.maximum.reduceat(codes, starts)
+    variant_ok = np.ones(len(gids), dtype=bool)
+    if has_private:
+        var = j.world_variant.fillna("?").tolist()
+        for g, m in enumerate(members):
+            variant_ok[g] = sorted(var[i] for i in m) == sorted(VARIANTS)
+    eids = inp.column("episode_id")
+    for g, gid in enumerate(gids):
+        size_bad = sizes[g] != len(VARIANTS)
+        diff = [c for c in fields if differs[c][g]]
+        if not (size_bad or not variant_ok[g] or diff):
+            continue
         problems = []
-        if len(grp) != len(VARIANTS):
-            problems.append(f"{len(grp)} members, expected {len(VARIANTS)}")
-        if has_private and sorted(grp.world_variant.fillna("?")) != sorted(VARIANTS):
-            problems.append(f"variants {sorted(grp.world_variant.fillna('?'))}")
-        diff = [c for c in fields if len({repr(_canon(v)) for v in grp[c]}) > 1]
+        if size_bad:
+            problems.append(f"{sizes[g]} members, expected {len(VARIANTS)}")
+        if not variant_ok[g]:
+            problems.append(f"variants {sorted(var[i] for i in members[g])}")
         if diff:
             problems.append(f"public fields differ between variants: {diff}")
-        if problems:
-            n_bad += 1
-            for e in grp.episode_id:
-                failures[e] = f"pair group {gid}: " + "; ".join(problems)
+        n_bad += 1
+        for i in members[g]:
+            failures[eids[i]] = f"pair group {gid}: " + "; ".join(problems)
     summary = [row(FAMILY, "paired_variants_consistent", n_bad == 0, value=n_bad, threshold=0,
                    detail=f"{n_bad} inconsistent pair groups of {j.pair_group_id.nunique()}")]
-    return broadcast(FAMILY, "paired_variants_consistent", j.episode_id.tolist(), failures, summary)
+    return broadcast(FAMILY, "paired_variants_consistent", inp.column("episode_id"), failures, summary)
 
 
 def physics_valid(inp: AuditInputs) -> list[dict[str, Any]]:
     """The answer's placement is a kept, settled slot and the target pose is a valid rigid pose."""
     if (r := _needs_private(inp, "physics_valid")) is not None:
         return r
-    j = inp.joined
     slots = true_slots(inp)
+    yaw_of = {sid: sd.index.slots.yaw.to_numpy(dtype=np.float64) for sid, sd in inp.scenes.items()}
+    slot_id_of = {sid: sd.index.slots.slot_id.tolist() for sid, sd in inp.scenes.items()}
+    excluded_of = {sid: set(sd.index.slot_exclusions.get("slot_id", [])) for sid, sd in inp.scenes.items()}
     details = []
-    for i, r in j.iterrows():
-        sd = inp.scenes.get(r.scene_id)
+    for i, (scene, target) in enumerate(zip(inp.column("scene_id"), inp.column("target_pose"), strict=True)):
+        sd = inp.scenes.get(scene)
         s = int(slots[i])
         if sd is None or s < 0:
             details.append("target not placed on any slot at the query time")
             continue
-        srow = sd.index.slots.iloc[s]
-        pose = np.asarray(r.target_pose if r.target_pose is not None else [np.nan] * 7, float)
+        pose = np.asarray(target if target is not None else [np.nan] * 7, float)
         problems = []
         if not np.all(np.isfinite(pose)) or abs(np.linalg.norm(pose[3:]) - 1.0) > 1e-6:
             problems.append("target rotation is not a unit quaternion")
-        elif abs(math.remainder(2 * math.atan2(pose[6], pose[3]) - float(srow.yaw), 2 * math.pi)) > 1e-6:
+        elif abs(math.remainder(2 * math.atan2(pose[6], pose[3]) - float(yaw_of[scene][s]), 2 * math.pi)) > 1e-6:
             problems.append("target rotation differs from the slot's settled yaw")
-        if srow.slot_id in set(sd.index.slot_exclusions.get("slot_id", [])):
-            problems.append(f"slot {srow.slot_id} was excluded by the physical replay")
+        if slot_id_of[scene][s] in excluded_of[scene]:
+            problems.append(f"slot {slot_id_of[scene][s]} was excluded by the physical replay")
         details.append("; ".join(problems) or None)
-    return episode_rows(FAMILY, "physics_valid", j.episode_id.tolist(), [d is None for d in details],
+    return episode_rows(FAMILY, "physics_valid", inp.column("episode_id"), [d is None for d in details],
                         details=details)
 
 
 def goals_reachable(inp: AuditInputs) -> list[dict[str, Any]]:
     if (r := _needs_private(inp, "goals_reachable")) is not None:
         return r
-    j = inp.joined
-    geo = _geodesics(inp)
-    ok = [bool(len(geo.get(i, [])) and np.isfinite(geo[i]).any()) for i in j.index]
+    geo = geodesic_table(inp)
+    # A reachable valid viewpoint is one with a finite geodesic: the nearest one is finite.
+    ok = np.isfinite(geo.nearest_goal).tolist()
     details = [None if g else "no valid goal viewpoint is reachable from the start" for g in ok]
-    return episode_rows(FAMILY, "goals_reachable", j.episode_id.tolist(), ok, details=details)
+    return episode_rows(FAMILY, "goals_reachable", inp.column("episode_id"), ok, details=details)
 
 
 def patrol_independent_of_hidden_state(inp: AuditInputs) -> list[dict[str, Any]]:
@@ -414,7 +742,6 @@ def patrol_independent_of_hidden_state(inp: AuditInputs) -> list[dict[str, Any]]
     from evoworld_build import patrol
     from evoworld_build.observation import ObservationModel
 
-    j = inp.joined
     days = int(manifest_params.value("build/default", "days"))
     pp = patrol.PatrolParams.from_manifest()
     summary, bad = [], {}
@@ -422,28 +749,33 @@ def patrol_independent_of_hidden_state(inp: AuditInputs) -> list[dict[str, Any]]
         model = ObservationModel(sd.index)
         pmap = patrol.PatrolMap.build(sd.index, model, pp, model.state_ids(inp.root_seed))
         schedule = patrol.patrol_schedule(pp, inp.root_seed, sd.profile["household_id"], days)
+        pose_of = {pmap.viewpoint_ids[s]: np.round(pmap.poses[s], 6) for s in range(len(pmap.viewpoint_ids))}
         for v in VARIANTS:
             log = sd.public_log(v)
             routes = patrol.rederive_routes(pmap, log, schedule, days=days, params=pp)
             views = {(t, pmap.viewpoint_ids[s]) for r_ in routes for s, t in zip(r_.stops, r_.t_view, strict=True)}
-            pose_of = {pmap.viewpoint_ids[s]: np.round(pmap.poses[s], 6) for s in range(len(pmap.viewpoint_ids))}
             view_at: dict[float, str] = {t: vp for t, vp in views}
             lt = log["t"].to_numpy(zero_copy_only=False)
             lp = np.asarray(log["camera_pose"].to_pylist(), float).reshape(-1, 5)
-            n_bad, first = 0, ""
-            for t, k in zip(*np.unique(lt, return_index=True), strict=True):
-                vp = view_at.get(float(t))
-                if vp is None or not np.allclose(pose_of[vp], np.round(lp[k], 6), atol=1e-5):
-                    n_bad += 1
-                    first = first or f"t={t:.1f}: logged view not on the re-derived route"
+            times, first_row = np.unique(lt, return_index=True)
+            # Each logged view (distinct time) must be a re-derived view with the same pose:
+            # np.allclose(route pose, logged pose, atol=1e-5) for all views at once.
+            vps = [view_at.get(float(t)) for t in times]
+            on_route = np.array([vp is not None for vp in vps], dtype=bool)
+            want = np.array([pose_of[vp] if vp is not None else np.zeros(5) for vp in vps]).reshape(-1, 5)
+            close = np.isclose(want, np.round(lp[first_row], 6), atol=1e-5).all(axis=1) if len(times) else on_route
+            wrong = np.flatnonzero(~(on_route & close))
+            n_bad = len(wrong)
+            first = f"t={times[wrong[0]]:.1f}: logged view not on the re-derived route" if n_bad else ""
             summary.append(row(FAMILY, "patrol_independent_of_hidden_state", n_bad == 0, value=n_bad, threshold=0,
-                               detail=f"{scene} {v} world: {len(np.unique(lt))} logged views, {n_bad} not "
+                               detail=f"{scene} {v} world: {len(times)} logged views, {n_bad} not "
                                       f"re-derivable from public inputs {first}"))
             if n_bad:
                 bad[(scene, v)] = first
-    failures = {r.episode_id: f"patrol of its world depends on hidden state: {bad[(r.scene_id, r.world_variant)]}"
-                for _, r in j.iterrows() if (r.scene_id, r.world_variant) in bad}
-    return broadcast(FAMILY, "patrol_independent_of_hidden_state", j.episode_id.tolist(), failures, summary)
+    failures = {e: f"patrol of its world depends on hidden state: {bad[(s, v)]}" for e, s, v in
+                zip(inp.column("episode_id"), inp.column("scene_id"), inp.column("world_variant"), strict=True)
+                if (s, v) in bad}
+    return broadcast(FAMILY, "patrol_independent_of_hidden_state", inp.column("episode_id"), failures, summary)
 
 
 def seed_in_public_files(inp: AuditInputs) -> list[dict[str, Any]]:

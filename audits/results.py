@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -23,10 +24,19 @@ class Check:
     doc: str = ""
 
 
+def _value(value: Any) -> float | None:
+    """A finite number as float, else None (NaN and infinities are not stored)."""
+    if value is None:
+        return None
+    if type(value) is float:  # the common case, without a numpy call per row
+        return value if math.isfinite(value) else None
+    return None if not np.isfinite(value) else float(value)
+
+
 def row(family: str, check: str, passed: bool, *, episode_id: str | None = None, value: float | None = None,
         threshold: float | None = None, detail: str | None = None, action: str | None = None) -> dict[str, Any]:
     return {"episode_id": episode_id, "family": family, "check": check, "passed": bool(passed),
-            "value": None if value is None or not np.isfinite(value) else float(value),
+            "value": _value(value),
             "threshold": None if threshold is None else float(threshold), "detail": detail, "action": action}
 
 
@@ -35,18 +45,22 @@ def episode_rows(family: str, check: str, episode_ids: Sequence[str], passed: It
                  threshold: float | None = None) -> list[dict[str, Any]]:
     """One row per episode (details only for failures unless given for all)."""
     passed = list(passed)
-    out = []
-    for i, (eid, ok) in enumerate(zip(episode_ids, passed, strict=True)):
-        out.append(row(family, check, ok, episode_id=eid,
-                       value=None if values is None else values[i], threshold=threshold,
-                       detail=None if details is None else details[i]))
-    return out
+    n = len(passed)
+    if len(episode_ids) != n:
+        msg = f"{check}: {len(episode_ids)} episode ids but {n} results"
+        raise ValueError(msg)
+    thr = None if threshold is None else float(threshold)
+    vals = [None] * n if values is None else [_value(v) for v in values]
+    dets = [None] * n if details is None else details
+    return [{"episode_id": eid, "family": family, "check": check, "passed": bool(ok), "value": v,
+             "threshold": thr, "detail": d, "action": None}
+            for eid, ok, v, d in zip(episode_ids, passed, vals, dets, strict=True)]
 
 
 def broadcast(family: str, check: str, episode_ids: Sequence[str], failures: dict[str, str],
               summary: list[dict[str, Any]] | None = None) -> list[dict[str, Any]]:
     """Per-episode rows for a check computed over files or groups: ``failures`` maps the
     implicated episode ids to what was found; ``summary`` adds release-level rows."""
-    rows = [row(family, check, eid not in failures, episode_id=eid, detail=failures.get(eid))
-            for eid in episode_ids]
+    rows = [{"episode_id": eid, "family": family, "check": check, "passed": eid not in failures, "value": None,
+             "threshold": None, "detail": failures.get(eid), "action": None} for eid in episode_ids]
     return (summary or []) + rows

@@ -9,6 +9,7 @@ Bins: ``manifests/release/release.json`` (authored).
 
 from __future__ import annotations
 
+from collections import Counter
 from typing import Any
 
 import numpy as np
@@ -17,7 +18,7 @@ from evoworld_build import params as manifest_params
 
 from .inputs import AuditInputs
 from .results import Check, episode_rows, row
-from .validity import _history_rows, _needs_private
+from .validity import _needs_private
 
 FAMILY = "statistics"
 
@@ -25,26 +26,51 @@ FAMILY = "statistics"
 def _bin(value: float, edges: list[float], unit: str) -> str:
     if value is None or not np.isfinite(value):
         return "none"
-    k = int(np.searchsorted(edges, value, side="right"))
+    return _bin_label(int(np.searchsorted(edges, value, side="right")), edges, unit)
+
+
+def _bin_label(k: int, edges: list[float], unit: str) -> str:
     lo = "0" if k == 0 else f"{edges[k - 1]:g}"
     return f"{lo}-{edges[k]:g}{unit}" if k < len(edges) else f">={edges[-1]:g}{unit}"
+
+
+def _bins(values: np.ndarray, edges: list[float], unit: str) -> list[str]:
+    """:func:`_bin` of every value (one ``searchsorted`` for all)."""
+    values = np.asarray(values, dtype=np.float64)
+    labels = [_bin_label(k, edges, unit) for k in range(len(edges) + 1)]
+    k = np.searchsorted(edges, values, side="right")
+    finite = np.isfinite(values)
+    return [labels[b] if ok else "none" for b, ok in zip(k.tolist(), finite.tolist(), strict=True)]
+
+
+def last_sighting(inp: AuditInputs) -> np.ndarray:
+    """(n,) time of each episode's last positive pre-query sighting in its public history
+    (-inf when there is none)."""
+    eh = inp.episode_history
+    outcome = np.asarray(inp.history["outcome"].to_pylist(), dtype=object)
+    t = inp.history["t"].to_numpy(zero_copy_only=False).astype(np.float64)
+    qt = inp.joined.query_time.to_numpy(dtype=np.float64)
+    out = np.full(len(qt), -np.inf)
+    found = eh.rows >= 0
+    r = np.maximum(eh.rows, 0)
+    if len(t):
+        seen = found & (outcome[r] == "seen") & (t[r] <= qt[eh.episode])
+        np.maximum.at(out, eh.episode[seen], t[r[seen]])
+    return out
 
 
 def strata(inp: AuditInputs) -> dict[str, list[str]]:
     """Stratum label per episode for each of the four stratifications."""
     j = inp.joined
     p = manifest_params.values("release/release")
-    outcome = inp.history["outcome"].to_pylist()
-    t = inp.history["t"].to_numpy(zero_copy_only=False)
-    stale = []
-    for _, r in j.iterrows():
-        seen = [t[x] for x in _history_rows(inp, r) if x >= 0 and outcome[x] == "seen" and t[x] <= r.query_time]
-        stale.append(_bin((r.query_time - max(seen)) / 3600.0 if seen else np.inf, p["staleness_bins_h"], "h"))
+    last = last_sighting(inp)
+    qt = j.query_time.to_numpy(dtype=np.float64)
+    hours = np.where(np.isfinite(last), (qt - last) / 3600.0, np.inf)
     return {
         "mobility": j.mobility.fillna("none").tolist(),
         "transition_class": j.transition_class.fillna("none").tolist(),
-        "staleness": stale,
-        "spatial_difficulty": [_bin(v, p["spatial_bins_m"], "m") for v in j.oracle_path_m.astype(float)],
+        "staleness": _bins(hours, p["staleness_bins_h"], "h"),
+        "spatial_difficulty": _bins(j.oracle_path_m.astype(float).to_numpy(), p["spatial_bins_m"], "m"),
     }
 
 
@@ -64,9 +90,9 @@ def strata_covered(inp: AuditInputs) -> list[dict[str, Any]]:
     labels = strata(inp)
     rows = []
     for name, want in _expected(inp).items():
-        got = labels[name]
+        got = Counter(labels[name])
         for s in want:
-            n = sum(1 for g in got if g == s)
+            n = got.get(s, 0)
             rows.append(row(FAMILY, "strata_covered", n > 0, value=n, threshold=1,
                             detail=f"{name}={s}: {n} episodes"))
     ids = inp.joined.episode_id.tolist()

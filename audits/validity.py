@@ -28,21 +28,30 @@ private patrol logs), never from the episode row being checked:
 - ``goal_completeness``: the valid viewpoints are every success viewpoint of the true slot.
 - ``not_solved_at_start``: the start is outside the success radius of every valid viewpoint.
 - ``candidates_well_formed``: unique candidate ids ending with ``unknown`` (the not-found track).
+
+Speed (issue 10): a full-size scene has ~28k episodes and ~400k history references, so the
+checks never loop over ``DataFrame.iterrows``. Per-episode values come from cached column
+lists and flattened history references (:class:`audits.inputs.EpisodeHistory`); world
+states at many times come from one ``searchsorted`` per object (:func:`slots_at`); occupancy
+conflicts are computed once per distinct world state; and every start-to-goal geodesic comes
+from one Dijkstra field per distinct start cell (:func:`geodesic_table`), computed exactly as
+:meth:`evoworld_build.navgrid.NavGrid.geodesic_many` computes it, so values are identical.
 """
 
 from __future__ import annotations
 
 import math
 from collections import defaultdict
+from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import pandas as pd
 
 from evoworld_build import params as manifest_params
 from evoworld_build.observation import UNPLACED, receptacle_state_id
 
-from .inputs import VARIANTS, AuditInputs
+from .inputs import VARIANTS, AuditInputs, lookup
 from .results import Check, broadcast, episode_rows, row
 
 FAMILY = "validity"
@@ -50,6 +59,8 @@ FAMILY = "validity"
 #: oracle paths are rounded to 1 mm when written (tasks.py rounds to 3 decimals).
 PATH_TOL_M = 0.01
 POSE_TOL = 1e-6
+#: Dijkstra sources per batched call (memory: this many float64 fields of the nav grid).
+GEODESIC_BATCH = 64
 
 
 # ---------------------------------------------------------------------------------------
@@ -57,8 +68,60 @@ POSE_TOL = 1e-6
 # ---------------------------------------------------------------------------------------
 
 
-def _frame(inp: AuditInputs) -> pd.DataFrame:
+def _frame(inp: AuditInputs):
     return inp.joined
+
+
+def _cached(inp: AuditInputs, key: str, make: Callable[[], Any]) -> Any:
+    if key not in inp.__dict__:
+        inp.__dict__[key] = make()
+    return inp.__dict__[key]
+
+
+def _world_groups(inp: AuditInputs) -> list[tuple[str, str, np.ndarray]]:
+    """(scene, variant, row numbers of ``joined``) per world, in sorted key order; episodes
+    without a variant (no private row) belong to no group (as ``groupby`` drops null keys)."""
+    def make() -> list[tuple[str, str, np.ndarray]]:
+        j = _frame(inp)
+        idx = j.groupby(["scene_id", "world_variant"], sort=True).indices
+        return [(k[0], k[1], np.asarray(idx[k], dtype=np.int64)) for k in sorted(idx)]
+
+    return _cached(inp, "_world_groups", make)
+
+
+def _by_object(tl) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A timeline's events grouped by object, chronological within each: (bounds, t, slot)
+    with object ``o``'s events at ``bounds[o]:bounds[o + 1]``."""
+    cache = tl.__dict__.get("_audit_by_object")
+    if cache is None:
+        order = np.argsort(tl.obj, kind="stable")  # tl.t is sorted: stays chronological per object
+        bounds = np.searchsorted(tl.obj[order], np.arange(len(tl.initial) + 1))
+        cache = (bounds, tl.t[order], tl.slot[order])
+        tl.__dict__["_audit_by_object"] = cache
+    return cache
+
+
+def slots_at(tl, objects: np.ndarray, times: np.ndarray) -> np.ndarray:
+    """(m,) slot row of object ``objects[k]`` at time ``times[k]``.
+
+    Equal to ``tl.state_at(times[k])[objects[k]]`` (the object's last event at or before the
+    time, its initial slot before any), for m lookups at once: one ``searchsorted`` per object.
+    """
+    objects = np.asarray(objects, dtype=np.int64)
+    times = np.asarray(times, dtype=np.float64)
+    out = tl.initial[objects].copy()
+    if len(tl.t) == 0 or len(objects) == 0:
+        return out
+    bounds, ev_t, ev_slot = _by_object(tl)
+    for o in np.unique(objects):
+        a, b = int(bounds[o]), int(bounds[o + 1])
+        if a == b:
+            continue
+        q = np.flatnonzero(objects == o)
+        k = np.searchsorted(ev_t[a:b], times[q], side="right")
+        has = k > 0
+        out[q[has]] = ev_slot[a:b][k[has] - 1]
+    return out
 
 
 def true_slots(inp: AuditInputs) -> np.ndarray:
@@ -69,34 +132,53 @@ def true_slots(inp: AuditInputs) -> np.ndarray:
         return cache
     j = _frame(inp)
     out = np.full(len(j), -2, dtype=np.int64)
-    for (scene, variant), grp in j.groupby(["scene_id", "world_variant"], sort=True):
+    qt = j.query_time.to_numpy(dtype=np.float64)
+    obj = inp.column("object_id")
+    for scene, variant, rows in _world_groups(inp):
         sd = inp.scenes.get(scene)
         if sd is None or variant not in VARIANTS:
             continue
         tl = sd.timelines[variant]
         obj_of = tl.objects.index_of()
-        for i in grp.sort_values("query_time").index:
-            o = obj_of.get(j.at[i, "object_id"])
-            if o is not None:
-                out[i] = int(tl.state_at(float(j.at[i, "query_time"]))[o])
+        o = np.array([obj_of.get(obj[i], -1) for i in rows], dtype=np.int64)
+        known = o >= 0
+        out[rows[known]] = slots_at(tl, o[known], qt[rows[known]])
     inp.__dict__["_true_slots"] = out
     return out
 
 
+def slot_states(inp: AuditInputs, scene: str) -> np.ndarray:
+    """(n_slots,) object array: the public state id of each slot row of ``scene``."""
+    cache = inp.__dict__.setdefault("_slot_states", {})
+    if scene not in cache:
+        recs = inp.scenes[scene].index.slots.receptacle_id.tolist()
+        ids = {r: receptacle_state_id(inp.root_seed, scene, r) for r in set(recs)}
+        cache[scene] = np.array([ids[r] for r in recs], dtype=object)
+    return cache[scene]
+
+
 def _state_of_slot(inp: AuditInputs, scene: str, slot: int) -> str | None:
-    if slot < 0:
-        return None
-    cache = inp.__dict__.setdefault("_state_ids", {})
-    if (scene, slot) not in cache:
-        sd = inp.scenes[scene]
-        cache[(scene, slot)] = receptacle_state_id(inp.root_seed, scene, sd.index.slots.receptacle_id.iloc[slot])
-    return cache[(scene, slot)]
+    return None if slot < 0 else slot_states(inp, scene)[slot]
+
+
+def _states_of_slots(inp: AuditInputs, scene: str, slots: np.ndarray) -> np.ndarray:
+    """(m,) object: state id of each slot row (None for a negative slot)."""
+    table = slot_states(inp, scene)
+    slots = np.asarray(slots, dtype=np.int64)
+    out = np.full(len(slots), None, dtype=object)
+    ok = slots >= 0
+    out[ok] = table[slots[ok]]
+    return out
 
 
 def _needs_private(inp: AuditInputs, check: str) -> list[dict[str, Any]] | None:
     if inp.private.num_rows == 0 or not inp.scenes:
         return [row(FAMILY, check, False, detail="private bundle missing: cannot check (pass --private)")]
     return None
+
+
+def _join(problems: list[str]) -> str | None:
+    return "; ".join(problems) or None
 
 
 # ---------------------------------------------------------------------------------------
@@ -112,29 +194,31 @@ def entity_identity(inp: AuditInputs) -> list[dict[str, Any]]:
     extra_private = sorted(set(priv_ids) - set(j.episode_id))
     dup_private = len(priv_ids) - len(set(priv_ids))
     dup_public = int(j.episode_id.duplicated().sum())
+    merged = (j["_merge"] == "both").to_numpy()
+    objects_of = {sid: {o["object_id"]: o for o in sd.profile["objects"]} for sid, sd in inp.scenes.items()}
     details = []
-    for _, r in j.iterrows():
+    for m, scene, hh, oid, cat in zip(merged, inp.column("scene_id"), inp.column("household_id"),
+                                      inp.column("object_id"), inp.column("target_category"), strict=True):
         problems = []
-        if r["_merge"] != "both":
+        if not m:
             problems.append("no private row for this public episode")
-        sd = inp.scenes.get(r.scene_id)
+        sd = inp.scenes.get(scene)
         if sd is None:
-            problems.append(f"scene {r.scene_id} has no private build products")
+            problems.append(f"scene {scene} has no private build products")
         else:
-            objs = {o["object_id"]: o for o in sd.profile["objects"]}
-            if r.household_id != sd.profile["household_id"]:
-                problems.append(f"household_id {r.household_id} is not the scene's household")
-            o = objs.get(r.object_id)
+            if hh != sd.profile["household_id"]:
+                problems.append(f"household_id {hh} is not the scene's household")
+            o = objects_of[scene].get(oid)
             if o is None:
-                problems.append(f"object_id {r.object_id} is not an object of the household")
-            elif o["category"] != r.target_category:
-                problems.append(f"target_category {r.target_category} but the object is a {o['category']}")
-        details.append("; ".join(problems) or None)
+                problems.append(f"object_id {oid} is not an object of the household")
+            elif o["category"] != cat:
+                problems.append(f"target_category {cat} but the object is a {o['category']}")
+        details.append(_join(problems))
     summary = [row(FAMILY, "entity_identity", not extra_private and not dup_private and not dup_public,
                    value=len(extra_private) + dup_private + dup_public,
                    detail=(f"{len(extra_private)} private rows without a public episode, "
                            f"{dup_private} duplicate private ids, {dup_public} duplicate public ids"))]
-    return summary + episode_rows(FAMILY, "entity_identity", j.episode_id.tolist(), [d is None for d in details],
+    return summary + episode_rows(FAMILY, "entity_identity", inp.column("episode_id"), [d is None for d in details],
                                   details=details)
 
 
@@ -142,14 +226,14 @@ def world_id_matches(inp: AuditInputs) -> list[dict[str, Any]]:
     """The private world id of each episode is the id its world was generated under."""
     if (r := _needs_private(inp, "world_id_matches")) is not None:
         return r
-    j = _frame(inp)
     details = []
-    for _, r in j.iterrows():
-        sd = inp.scenes.get(r.scene_id)
-        want = sd.world_ids.get(r.world_variant) if sd else None
-        details.append(None if want == r.world_id else
-                       f"world_id {r.world_id} but world_ids.json names the {r.world_variant} world {want}")
-    return episode_rows(FAMILY, "world_id_matches", j.episode_id.tolist(), [d is None for d in details],
+    for scene, variant, wid in zip(inp.column("scene_id"), inp.column("world_variant"), inp.column("world_id"),
+                                   strict=True):
+        sd = inp.scenes.get(scene)
+        want = sd.world_ids.get(variant) if sd else None
+        details.append(None if want == wid else
+                       f"world_id {wid} but world_ids.json names the {variant} world {want}")
+    return episode_rows(FAMILY, "world_id_matches", inp.column("episode_id"), [d is None for d in details],
                         details=details)
 
 
@@ -172,12 +256,18 @@ def _event_chain_problems(sd, variant: str) -> list[str]:
     index = sd.index
     rec_of_slot = dict(zip(index.slots.slot_id, index.slots.receptacle_id, strict=True))
     scene = sd.scene_id
-    state = {}
     seed = sd.__dict__.get("_root_seed")
+    state_memo: dict[str, str] = {}
+
+    def state_of(rec: str) -> str:  # one keyed hash per receptacle, not per event
+        if rec not in state_memo:
+            state_memo[rec] = receptacle_state_id(seed, scene, rec)
+        return state_memo[rec]
+
+    state = {}
     for o in objs.values():
         slot = o["initial_slot"]
-        state[o["object_id"]] = (receptacle_state_id(seed, scene, rec_of_slot[slot])
-                                 if slot in rec_of_slot else "carried")
+        state[o["object_id"]] = state_of(rec_of_slot[slot]) if slot in rec_of_slot else "carried"
     for k, (o, fr, to, slot) in enumerate(zip(ev["object_id"].to_pylist(), ev["from_state"].to_pylist(),
                                               ev["to_state"].to_pylist(), ev["slot_id"].to_pylist(), strict=True)):
         if o not in objs:
@@ -187,7 +277,7 @@ def _event_chain_problems(sd, variant: str) -> list[str]:
             problems.append(f"event {k}: from_state {fr} but the object was at {state[o]}")
             if len(problems) > 5:
                 break
-        if slot is not None and slot in rec_of_slot and to != receptacle_state_id(seed, scene, rec_of_slot[slot]):
+        if slot is not None and slot in rec_of_slot and to != state_of(rec_of_slot[slot]):
             problems.append(f"event {k}: to_state {to} is not the state of slot {slot}")
         state[o] = to
     return problems
@@ -196,7 +286,6 @@ def _event_chain_problems(sd, variant: str) -> list[str]:
 def event_ordering(inp: AuditInputs) -> list[dict[str, Any]]:
     if (r := _needs_private(inp, "event_ordering")) is not None:
         return r
-    j = _frame(inp)
     summary, bad = [], {}
     for scene, sd in sorted(inp.scenes.items()):
         sd.__dict__["_root_seed"] = inp.root_seed
@@ -206,9 +295,67 @@ def event_ordering(inp: AuditInputs) -> list[dict[str, Any]]:
                                detail=f"{scene} {v} world: " + ("; ".join(problems[:5]) or "ok")))
             if problems:
                 bad[(scene, v)] = problems[0]
-    failures = {r.episode_id: f"its world: {bad[(r.scene_id, r.world_variant)]}" for _, r in j.iterrows()
-                if (r.scene_id, r.world_variant) in bad}
-    return broadcast(FAMILY, "event_ordering", j.episode_id.tolist(), failures, summary)
+    failures = {e: f"its world: {bad[(s, v)]}" for e, s, v in
+                zip(inp.column("episode_id"), inp.column("scene_id"), inp.column("world_variant"), strict=True)
+                if (s, v) in bad}
+    return broadcast(FAMILY, "event_ordering", inp.column("episode_id"), failures, summary)
+
+
+def _target_xyz(inp: AuditInputs) -> tuple[np.ndarray, np.ndarray]:
+    """(n, 3) first three target pose values and (n,) whether the pose has them."""
+    def make() -> tuple[np.ndarray, np.ndarray]:
+        poses = inp.column("target_pose")
+        xyz = np.full((len(poses), 3), np.nan)
+        has = np.zeros(len(poses), dtype=bool)
+        for i, pose in enumerate(poses):
+            if pose is not None and len(pose) >= 3:
+                xyz[i] = np.asarray(pose[:3], float)
+                has[i] = True
+        return xyz, has
+
+    return _cached(inp, "_target_xyz", make)
+
+
+def placement_legal(inp: AuditInputs) -> list[dict[str, Any]]:
+    if (r := _needs_private(inp, "placement_legal")) is not None:
+        return r
+    slots = true_slots(inp)
+    scenes = inp.column("scene_id")
+    kept_of = {sid: set(sd.index.kept_receptacles()) for sid, sd in inp.scenes.items()}
+    objects_of = {sid: {o["object_id"]: o for o in sd.profile["objects"]} for sid, sd in inp.scenes.items()}
+    slot_rows = {sid: list(sd.index.slots.itertuples(index=False)) for sid, sd in inp.scenes.items()}
+    # np.allclose(pose[:3], slot xyz, atol=POSE_TOL) for every placed episode at once.
+    xyz, has_pose = _target_xyz(inp)
+    pose_ok = np.zeros(len(slots), dtype=bool)
+    scene_arr = np.asarray(scenes, dtype=object)
+    for sid, sd in inp.scenes.items():
+        sel = np.flatnonzero((scene_arr == sid) & (slots >= 0) & has_pose)
+        want = sd.index.slots[["x", "y", "z"]].to_numpy(dtype=np.float64)[slots[sel]]
+        pose_ok[sel] = np.isclose(xyz[sel], want, atol=POSE_TOL).all(axis=1)
+    details = []
+    for i, (scene, oid, pose) in enumerate(zip(scenes, inp.column("object_id"), inp.column("target_pose"),
+                                               strict=True)):
+        s = int(slots[i])
+        sd = inp.scenes.get(scene)
+        if sd is None or s == -2:
+            details.append("episode's world could not be replayed")
+            continue
+        if s == UNPLACED:
+            details.append("target is carried at the query time (no placement)")
+            continue
+        srow = slot_rows[scene][s]
+        obj = objects_of[scene].get(oid)
+        problems = []
+        if srow.receptacle_id not in kept_of[scene]:
+            problems.append(f"slot {srow.slot_id} is on an excluded receptacle")
+        if obj is not None and srow.receptacle_id not in obj["legal_receptacles"]:
+            problems.append(f"receptacle {srow.receptacle_id} is not legal for the {obj['category']}")
+        if not has_pose[i] or not pose_ok[i]:
+            problems.append(f"target_pose {None if pose is None else list(pose[:3])} is not slot "
+                            f"{srow.slot_id} at ({srow.x:.3f}, {srow.y:.3f}, {srow.z:.3f})")
+        details.append(_join(problems))
+    return episode_rows(FAMILY, "placement_legal", inp.column("episode_id"), [d is None for d in details],
+                        details=details)
 
 
 def _occupancy_conflicts(sd, state: np.ndarray) -> list[tuple[int, int, str]]:
@@ -244,40 +391,44 @@ def _conflict_map(sd) -> dict[int, set[int]]:
     return cache
 
 
-def placement_legal(inp: AuditInputs) -> list[dict[str, Any]]:
-    if (r := _needs_private(inp, "placement_legal")) is not None:
-        return r
-    j = _frame(inp)
-    slots = true_slots(inp)
-    details = []
-    kept_of = {sid: set(sd.index.kept_receptacles()) for sid, sd in inp.scenes.items()}
-    objects_of = {sid: {o["object_id"]: o for o in sd.profile["objects"]} for sid, sd in inp.scenes.items()}
-    slot_rows = {sid: list(sd.index.slots.itertuples(index=False)) for sid, sd in inp.scenes.items()}
-    for i, r in j.iterrows():
-        s = int(slots[i])
-        sd = inp.scenes.get(r.scene_id)
-        if sd is None or s == -2:
-            details.append("episode's world could not be replayed")
-            continue
-        if s == UNPLACED:
-            details.append("target is carried at the query time (no placement)")
-            continue
-        srow = slot_rows[r.scene_id][s]
-        kept = kept_of[r.scene_id]
-        obj = objects_of[r.scene_id].get(r.object_id)
-        problems = []
-        if srow.receptacle_id not in kept:
-            problems.append(f"slot {srow.slot_id} is on an excluded receptacle")
-        if obj is not None and srow.receptacle_id not in obj["legal_receptacles"]:
-            problems.append(f"receptacle {srow.receptacle_id} is not legal for the {obj['category']}")
-        pose = r.target_pose
-        if pose is None or len(pose) < 3 or not np.allclose(np.asarray(pose[:3], float),
-                                                            [srow.x, srow.y, srow.z], atol=POSE_TOL):
-            problems.append(f"target_pose {None if pose is None else list(pose[:3])} is not slot "
-                            f"{srow.slot_id} at ({srow.x:.3f}, {srow.y:.3f}, {srow.z:.3f})")
-        details.append("; ".join(problems) or None)
-    return episode_rows(FAMILY, "placement_legal", j.episode_id.tolist(), [d is None for d in details],
-                        details=details)
+def _conflict_pairs(sd) -> np.ndarray:
+    """(k, 2) slot rows (a < b) of every conflicting pair of distinct slots."""
+    cache = sd.__dict__.get("_conflict_pairs")
+    if cache is None:
+        pairs = [(s, c) for s, cs in _conflict_map(sd).items() for c in cs if c > s]
+        cache = np.array(pairs, dtype=np.int64).reshape(-1, 2)
+        sd.__dict__["_conflict_pairs"] = cache
+    return cache
+
+
+def _conflicts_by_end(sd, tl) -> dict[int, list[tuple[int, int, str]]]:
+    """World states with colliding placements: ``end -> _occupancy_conflicts`` of the state
+    after the first ``end`` events (``tl.state_at(t)`` is the state at
+    ``end = searchsorted(tl.t, t, 'right')``), for every end a query or event time can
+    have (0 and the end of each distinct event time). States are built incrementally and
+    screened with a vectorised test; only colliding ones get the exact, ordered list."""
+    cache = tl.__dict__.get("_audit_conflicts")
+    if cache is not None:
+        return cache
+    n_slots = len(sd.index.slots)
+    pairs = _conflict_pairs(sd)
+    _, counts = np.unique(tl.t, return_counts=True)
+    ends = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+    state = tl.initial.copy()
+    cur = 0
+    cache = {}
+    occ = np.zeros(n_slots, dtype=bool)
+    for e in ends:
+        if e > cur:
+            state[tl.obj[cur:e]] = tl.slot[cur:e]  # later events of an object win
+            cur = int(e)
+        placed = state[state >= 0]
+        occ[:] = False
+        occ[placed] = True
+        if occ.sum() < len(placed) or (len(pairs) and (occ[pairs[:, 0]] & occ[pairs[:, 1]]).any()):
+            cache[int(e)] = _occupancy_conflicts(sd, state.copy())
+    tl.__dict__["_audit_conflicts"] = cache
+    return cache
 
 
 def placement_collision_free(inp: AuditInputs) -> list[dict[str, Any]]:
@@ -285,65 +436,171 @@ def placement_collision_free(inp: AuditInputs) -> list[dict[str, Any]]:
     if (r := _needs_private(inp, "placement_collision_free")) is not None:
         return r
     j = _frame(inp)
+    qt = j.query_time.to_numpy(dtype=np.float64)
+    eids, objs = inp.column("episode_id"), inp.column("object_id")
     summary, per_episode = [], {}
-    for (scene, variant), grp in j.groupby(["scene_id", "world_variant"], sort=True):
+    for scene, variant, rows in _world_groups(inp):
         sd = inp.scenes.get(scene)
         if sd is None:
             continue
         tl = sd.timelines[variant]
+        bad = _conflicts_by_end(sd, tl)
+        if not bad:
+            continue
         ids = tl.objects.object_ids
         obj_of = tl.objects.index_of()
-        for i in grp.sort_values("query_time").index:
-            st = tl.state_at(float(j.at[i, "query_time"]))
-            o = obj_of.get(j.at[i, "object_id"])
-            hits = [c for c in _occupancy_conflicts(sd, st) if o in (c[0], c[1])]
+        ends = np.searchsorted(tl.t, qt[rows], side="right")
+        for i, e in zip(rows, ends, strict=True):
+            hits = bad.get(int(e))
+            if not hits:
+                continue
+            o = obj_of.get(objs[i])
+            hits = [c for c in hits if o in (c[0], c[1])]
             if hits:
                 a, b, why = hits[0]
-                per_episode[j.at[i, "episode_id"]] = f"at the query time {ids[a]} and {ids[b]}: {why}"
+                per_episode[eids[i]] = f"at the query time {ids[a]} and {ids[b]}: {why}"
     for scene, sd in sorted(inp.scenes.items()):
         for v in VARIANTS:
             tl = sd.timelines[v]
+            bad = _conflicts_by_end(sd, tl)
+            uniq, counts = np.unique(tl.t, return_counts=True)
             n_bad, first = 0, ""
-            for t in np.unique(tl.t):
-                hits = _occupancy_conflicts(sd, tl.state_at(float(t)))
+            for t, e in zip(uniq, np.cumsum(counts), strict=True):
+                hits = bad.get(int(e))
                 if hits:
                     n_bad += 1
                     first = first or f"t={t:.1f}: {hits[0][2]}"
             summary.append(row(FAMILY, "placement_collision_free", n_bad == 0, value=n_bad, threshold=0,
                                detail=f"{scene} {v} world: {n_bad} event times with colliding placements {first}"))
-    return broadcast(FAMILY, "placement_collision_free", j.episode_id.tolist(), per_episode, summary)
+    return broadcast(FAMILY, "placement_collision_free", inp.column("episode_id"), per_episode, summary)
 
 
 def _viewpoints(r) -> np.ndarray:
-    v = np.asarray(r.valid_viewpoints if r.valid_viewpoints is not None else [], dtype=np.float64)
+    return _viewpoint_array(r.valid_viewpoints)
+
+
+def _viewpoint_array(value) -> np.ndarray:
+    v = np.asarray(value if value is not None else [], dtype=np.float64)
     return v.reshape(-1, 5) if v.size % 5 == 0 else np.zeros((0, 5))
 
 
-def _geodesics(inp: AuditInputs) -> dict[int, np.ndarray]:
-    """Per episode row: geodesic metres from the start to each valid viewpoint."""
-    cache = inp.__dict__.get("_geo")
+def _snap_nodes(nav, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per point: graph node of its snapped cell (-1 when it cannot snap) and the snapped
+    cell centre (as ``NavGrid.geodesic_many`` snaps its end points)."""
+    xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+    nodes = np.full(len(xy), -1, dtype=np.int64)
+    centres = np.zeros((len(xy), 2))
+    if len(xy):
+        rc, ok = nav.snap(xy)
+        if ok.any():
+            nodes[ok] = nav._nodes(rc[ok])
+            centres[ok] = nav.cell_to_world(rc[ok])
+    return nodes, centres
+
+
+def geodesics_from_starts(nav, a_xy: np.ndarray, b_xy: np.ndarray, b_start: np.ndarray) -> np.ndarray:
+    """(p,) geodesic metres from start ``a_xy[b_start[q]]`` to point ``b_xy[q]``.
+
+    Equal to ``nav.geodesic_many(a_xy[b_start[q]], b_xy[q])`` element for element (tested):
+    the segment to the start's snapped cell, plus the Dijkstra distance between the cells,
+    plus the segment to the point's snapped cell, added in that order; inf when either end
+    cannot snap or the cells are not connected. One Dijkstra field per distinct start cell,
+    run in batches of GEODESIC_BATCH sources, instead of one per call.
+    """
+    from scipy.sparse.csgraph import dijkstra
+
+    a_xy = np.asarray(a_xy, dtype=np.float64).reshape(-1, 2)
+    b_xy = np.asarray(b_xy, dtype=np.float64).reshape(-1, 2)
+    b_start = np.asarray(b_start, dtype=np.int64)
+    out = np.full(len(b_xy), np.inf)
+    if not len(b_xy):
+        return out
+    a_node, a_centre = _snap_nodes(nav, a_xy)
+    # geodesic_many takes np.linalg.norm of each 1-D start offset (a dot product) and of the
+    # (m, 2) point offsets along axis 1: the same calls here give the same bits.
+    a_seg = np.array([np.linalg.norm(a_xy[k] - a_centre[k]) for k in range(len(a_xy))])
+    b_node, b_centre = _snap_nodes(nav, b_xy)
+    b_seg = np.linalg.norm(b_xy - b_centre, axis=1)
+    src = a_node[b_start]
+    todo = np.flatnonzero((src >= 0) & (b_node >= 0))
+    if not len(todo):
+        return out
+    todo = todo[np.argsort(src[todo], kind="stable")]
+    sources = np.unique(src[todo])
+    for b0 in range(0, len(sources), GEODESIC_BATCH):
+        batch = sources[b0:b0 + GEODESIC_BATCH]
+        fields = np.atleast_2d(dijkstra(nav._graph, directed=False, indices=batch))
+        lo = np.searchsorted(src[todo], batch[0], side="left")
+        hi = np.searchsorted(src[todo], batch[-1], side="right")
+        q = todo[lo:hi]
+        row_of = np.searchsorted(batch, src[q])
+        out[q] = a_seg[b_start[q]] + fields[row_of, b_node[q]] + b_seg[q]
+    return out
+
+
+@dataclass(frozen=True)
+class GeodesicTable:
+    """Per episode: geodesic metres from the start to the nearest valid viewpoint and to the
+    target, plus the valid viewpoints flattened (``vp_offsets`` delimit each episode's)."""
+
+    nearest_goal: np.ndarray  # (n,) inf when no viewpoint, no start or none reachable
+    to_target: np.ndarray  # (n,) nan where start_valid does not compute it
+    start_on_floor: np.ndarray  # (n,) bool
+    vp_offsets: np.ndarray  # (n + 1,)
+    vp_on_floor: np.ndarray  # (m,) bool
+
+
+def geodesic_table(inp: AuditInputs) -> GeodesicTable:
+    """Start-to-goal and start-to-target geodesics of every episode (cached).
+
+    ``nearest_goal`` is the minimum over the episode's valid viewpoints of
+    ``nav.geodesic_many(start, viewpoints)`` (inf with no viewpoint or no start) and
+    ``to_target`` is ``nav.geodesic(start, target)``, all from :func:`geodesics_from_starts`.
+    """
+    cache = inp.__dict__.get("_geo_table")
     if cache is not None:
         return cache
-    j = _frame(inp)
-    out: dict[int, np.ndarray] = {}
-    memo: dict[tuple, np.ndarray] = {}
-    # Episodes of one query share a start (and per world a goal): visit rows grouped by
-    # start so the nav grid's per-start field cache is hit, and compute each pair once.
-    rows = sorted(j.iterrows(), key=lambda ir: (ir[1].scene_id, tuple(ir[1].start_pose[:2])
-                                                if ir[1].start_pose is not None else ()))
-    for i, r in rows:
-        sd = inp.scenes.get(r.scene_id)
-        v = _viewpoints(r)
-        if sd is None or len(v) == 0 or r.start_pose is None:
-            out[i] = np.zeros(0)
+    n = inp.public.num_rows
+    starts, targets = inp.column("start_pose"), inp.column("target_pose")
+    arrays = [_viewpoint_array(v) for v in inp.column("valid_viewpoints")]
+    lengths = np.array([len(a) for a in arrays], dtype=np.int64)
+    vp_offsets = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(lengths, out=vp_offsets[1:])
+    vp_xy = (np.concatenate(arrays) if n else np.zeros((0, 5)))[:, :2]
+    vp_episode = np.repeat(np.arange(n), lengths)
+    nearest = np.full(n, np.inf)
+    to_target = np.full(n, np.nan)
+    start_on_floor = np.zeros(n, dtype=bool)
+    vp_on_floor = np.zeros(len(vp_xy), dtype=bool)
+    scene_arr = np.asarray(inp.column("scene_id"), dtype=object)
+    for sid, sd in sorted(inp.scenes.items()):
+        nav = sd.index.nav
+        in_scene = scene_arr == sid
+        vsel = np.flatnonzero(in_scene[vp_episode])
+        if len(vsel):
+            vp_on_floor[vsel] = np.asarray(sd.index.is_navigable(vp_xy[vsel]), bool)
+        rows = np.array([i for i in np.flatnonzero(in_scene) if starts[i] is not None], dtype=np.int64)
+        if not len(rows):
             continue
-        key = (r.scene_id, tuple(r.start_pose[:2]), v[:, :2].tobytes())
-        if key not in memo:
-            memo[key] = np.asarray(sd.index.nav.geodesic_many(np.asarray(r.start_pose[:2], float),
-                                                             v[:, :2]), float)
-        out[i] = memo[key]
-    inp.__dict__["_geo"] = out
-    return out
+        a_xy = np.array([np.asarray(starts[i], dtype=np.float64).reshape(-1)[:2] for i in rows]).reshape(-1, 2)
+        start_on_floor[rows] = np.asarray(sd.index.is_navigable(a_xy), bool)
+        local = np.full(n, -1, dtype=np.int64)
+        local[rows] = np.arange(len(rows))
+        with_t = rows[[targets[i] is not None for i in rows]]
+        t_xy = np.array([np.asarray(targets[i][:2], float) for i in with_t]).reshape(-1, 2)
+        # Rule (iv) measures to the target's floor anchor plus the offset (NavGrid.geodesic_to_target).
+        t_xy, t_off = nav.floor_anchor(t_xy)
+        v_rows = vsel[local[vp_episode[vsel]] >= 0]  # viewpoints of episodes with a start
+        geo = geodesics_from_starts(nav, a_xy, np.concatenate([t_xy, vp_xy[v_rows]]),
+                                    np.concatenate([local[with_t], local[vp_episode[v_rows]]]))
+        to_target[with_t] = geo[:len(with_t)] + t_off
+        vp_geo = geo[len(with_t):]
+        if len(v_rows):
+            eps, first = np.unique(vp_episode[v_rows], return_index=True)
+            nearest[eps] = np.minimum.reduceat(vp_geo, first)
+    table = GeodesicTable(nearest, to_target, start_on_floor, vp_offsets, vp_on_floor)
+    inp.__dict__["_geo_table"] = table
+    return table
 
 
 def _path_tol(sd) -> float:
@@ -355,36 +612,34 @@ def _path_tol(sd) -> float:
 def viewpoints_reachable(inp: AuditInputs) -> list[dict[str, Any]]:
     if (r := _needs_private(inp, "viewpoints_reachable")) is not None:
         return r
-    j = _frame(inp)
-    geo = _geodesics(inp)
+    geo = geodesic_table(inp)
+    tol_of = {sid: _path_tol(sd) for sid, sd in inp.scenes.items()}
     details, values = [], []
-    for i, r in j.iterrows():
-        sd = inp.scenes.get(r.scene_id)
-        v = _viewpoints(r)
-        g = geo.get(i, np.zeros(0))
-        if sd is None or len(v) == 0:
+    for i, (scene, task, oracle) in enumerate(zip(inp.column("scene_id"), inp.column("task_type"),
+                                                  inp.column("oracle_path_m"), strict=True)):
+        lo, hi = geo.vp_offsets[i], geo.vp_offsets[i + 1]
+        if scene not in inp.scenes or hi == lo:
             details.append("no valid viewpoint")
             values.append(None)
             continue
-        on_floor = np.asarray(sd.index.is_navigable(v[:, :2]), bool)
-        best = float(g.min()) if len(g) else math.inf
+        best = float(geo.nearest_goal[i])
         problems = []
-        if not on_floor.any():
+        if not geo.vp_on_floor[lo:hi].any():
             problems.append("no valid viewpoint lies on the navigable floor")
         if not math.isfinite(best):
             problems.append("no valid viewpoint is reachable from the start")
-        elif r.task_type == "N4":
+        elif task == "N4":
             # N4's oracle is the dynamic one: it may lead to a later scheduled state (nearer
             # or farther than the query-time one), so only its presence is checked here; the
             # dynamic oracle itself is tested in tests/test_metrics.py.
-            if r.oracle_path_m is None or not math.isfinite(float(r.oracle_path_m)):
+            if oracle is None or not math.isfinite(float(oracle)):
                 problems.append("N4 dynamic oracle is missing or infinite")
-        elif abs(best - float(r.oracle_path_m)) > _path_tol(sd):
-            problems.append(f"oracle_path_m {r.oracle_path_m} but the nearest valid viewpoint is {best:.3f} m away")
-        details.append("; ".join(problems) or None)
+        elif abs(best - float(oracle)) > tol_of[scene]:
+            problems.append(f"oracle_path_m {oracle} but the nearest valid viewpoint is {best:.3f} m away")
+        details.append(_join(problems))
         values.append(best)
     tol = max((_path_tol(sd) for sd in inp.scenes.values()), default=PATH_TOL_M)
-    return episode_rows(FAMILY, "viewpoints_reachable", j.episode_id.tolist(), [d is None for d in details],
+    return episode_rows(FAMILY, "viewpoints_reachable", inp.column("episode_id"), [d is None for d in details],
                         details=details, values=values, threshold=tol)
 
 
@@ -398,154 +653,262 @@ def _history_rows(inp: AuditInputs, r) -> list[int]:
     return [by_id.get(e, -1) for e in (r.history_evidence_ids if r.history_evidence_ids is not None else [])]
 
 
+def _per_episode_count(mask: np.ndarray, episode: np.ndarray, n: int) -> np.ndarray:
+    """(n,) number of flat history entries with ``mask`` per episode."""
+    return np.bincount(episode[mask], minlength=n).astype(np.int64)
+
+
+def _first_per_episode(mask: np.ndarray, episode: np.ndarray) -> dict[int, int]:
+    """Episode -> first flat entry (in list order) with ``mask``."""
+    hit = np.flatnonzero(mask)
+    eps, first = np.unique(episode[hit], return_index=True)
+    return dict(zip(eps.tolist(), hit[first].tolist(), strict=True))
+
+
 def observations_agree_with_world(inp: AuditInputs) -> list[dict[str, Any]]:
     if (r := _needs_private(inp, "observations_agree_with_world")) is not None:
         return r
     j = _frame(inp)
     hist = inp.history
+    eh = inp.episode_history
     h_t = hist["t"].to_numpy(zero_copy_only=False)
-    h_cols = {c: np.asarray(hist[c].to_pylist(), dtype=object) for c in ("object_id", "state_id", "outcome")}
-    by_hist = inp.history_by_id
+    cols = ("object_id", "state_id", "outcome")
+    h_cols = {c: hist[c].to_numpy(zero_copy_only=False).astype(object) for c in cols}
+    objs = inp.column("object_id")
     details: dict[int, str | None] = {}
-    for (scene, variant), grp in j.groupby(["scene_id", "world_variant"], sort=True):
+    for scene, variant, rows in _world_groups(inp):
         sd = inp.scenes.get(scene)
         if sd is None or variant not in VARIANTS:
-            details.update({i: "episode's world has no private observation log" for i in grp.index})
+            details.update({int(i): "episode's world has no private observation log" for i in rows})
             continue
         log = sd.private_log(variant)
-        pos = {e: k for k, e in enumerate(log["evidence_id"].to_pylist())}
         l_t = log["t"].to_numpy(zero_copy_only=False)
-        l_cols = {c: np.asarray(log[c].to_pylist(), dtype=object) for c in ("object_id", "state_id", "outcome")}
+        l_cols = {c: log[c].to_numpy(zero_copy_only=False).astype(object) for c in cols}
         l_vis = log["true_visible_fraction"].to_numpy(zero_copy_only=False)
         tl = sd.timelines[variant]
         obj_of = tl.objects.index_of()
-        states_at: dict[float, np.ndarray] = {}
-        needed = sorted({float(l_t[pos[e]]) for i in grp.index for e in _ids(j.at[i, "history_evidence_ids"])
-                         if e in pos and l_cols["outcome"][pos[e]] == "seen"})
-        for t in needed:  # ascending: the timeline's cursor only moves forward
-            states_at[t] = tl.state_at(t)
-        for i in grp.index:
-            r = j.loc[i]
-            o = obj_of.get(r.object_id)
-            problems = []
-            for e in r.history_evidence_ids if r.history_evidence_ids is not None else []:
-                k = pos.get(e)
-                if k is None:
-                    problems.append(f"evidence {e} is not in the {variant} world's observation log")
-                    continue
-                h = by_hist.get(e)
-                if h is not None:
-                    for c in ("object_id", "state_id", "outcome"):
-                        if h_cols[c][h] != l_cols[c][k]:
-                            problems.append(f"evidence {e}: public {c}={h_cols[c][h]!r} but the world's log "
-                                            f"says {l_cols[c][k]!r}")
-                    if h_t[h] != l_t[k]:
-                        problems.append(f"evidence {e}: public t={h_t[h]!r} but the world's log says {l_t[k]!r}")
-                if l_cols["outcome"][k] != "seen" or o is None:
-                    continue
-                actual = _state_of_slot(inp, scene, int(states_at[float(l_t[k])][o]))
-                said, vis = l_cols["state_id"][k], float(l_vis[k])
-                if vis > 0 and actual != said:
-                    problems.append(f"evidence {e} at t={l_t[k]:.1f} reports the target at {said} with visible "
-                                    f"fraction {vis:.2f}, but the world has it at {actual}")
-                elif vis <= 0 and actual == said:
-                    problems.append(f"evidence {e}: a seen report at the true state with zero visible fraction")
-                if len(problems) >= 3:
-                    break
-            details[i] = "; ".join(problems[:3]) or None
-    d = [details.get(i, "not checked") for i in j.index]
-    return episode_rows(FAMILY, "observations_agree_with_world", j.episode_id.tolist(), [x is None for x in d],
+        # The group's flat history entries, in episode then list order.
+        flat = np.concatenate([np.arange(eh.offsets[i], eh.offsets[i + 1]) for i in rows]) if len(rows) else \
+            np.zeros(0, np.int64)
+        flat = flat.astype(np.int64)
+        ids, ep = eh.ids[flat], eh.episode[flat]
+        k = lookup(log["evidence_id"].to_pylist(), ids)
+        h = eh.rows[flat]
+        n = len(flat)
+        problems: list[list[str]] = [[] for _ in range(n)]
+        missing = k < 0
+        for m in np.flatnonzero(missing):
+            problems[m].append(f"evidence {ids[m]} is not in the {variant} world's observation log")
+        both = np.flatnonzero(~missing & (h >= 0))
+        kb, hb = k[both], h[both]
+        mism = {c: h_cols[c][hb] != l_cols[c][kb] for c in cols}
+        t_mism = h_t[hb] != l_t[kb]
+        for q in np.flatnonzero(np.logical_or.reduce([*mism.values(), t_mism])) if len(both) else []:
+            m, hh, kk = both[q], hb[q], kb[q]
+            for c in cols:
+                if mism[c][q]:
+                    problems[m].append(f"evidence {ids[m]}: public {c}={h_cols[c][hh]!r} but the world's log "
+                                       f"says {l_cols[c][kk]!r}")
+            if t_mism[q]:
+                problems[m].append(f"evidence {ids[m]}: public t={h_t[hh]!r} but the world's log says {l_t[kk]!r}")
+        o_row = np.full(len(objs), -1, dtype=np.int64)  # the target's object index, per episode
+        o_row[rows] = [obj_of.get(objs[i], -1) for i in rows]
+        o = o_row[ep]
+        seen = np.flatnonzero(~missing & (o >= 0))
+        seen = seen[l_cols["outcome"][k[seen]] == "seen"]
+        if len(seen):
+            ks = k[seen]
+            actual = _states_of_slots(inp, scene, slots_at(tl, o[seen], l_t[ks].astype(np.float64)))
+            said = l_cols["state_id"][ks]
+            vis = l_vis[ks].astype(np.float64)
+            same = actual == said
+            for q in np.flatnonzero(((vis > 0) & ~same) | ((vis <= 0) & same)):
+                m, kk = seen[q], ks[q]
+                if vis[q] > 0:
+                    problems[m].append(f"evidence {ids[m]} at t={l_t[kk]:.1f} reports the target at {said[q]} with "
+                                       f"visible fraction {float(vis[q]):.2f}, but the world has it at {actual[q]}")
+                else:
+                    problems[m].append(f"evidence {ids[m]}: a seen report at the true state with zero visible "
+                                       "fraction")
+        bad_eps: dict[int, list[str]] = {}
+        for m in (m for m in range(n) if problems[m]):
+            bad_eps.setdefault(int(ep[m]), []).extend(problems[m])
+        for i in rows:
+            p = bad_eps.get(int(i))
+            details[int(i)] = "; ".join(p[:3]) if p else None
+    d = [details.get(i, "not checked") for i in range(len(j))]
+    return episode_rows(FAMILY, "observations_agree_with_world", inp.column("episode_id"), [x is None for x in d],
                         details=d)
+
+
+ACTIVITY_KIND = "activity_association"  # the EQA kind whose history adds the room's activity rows
+
+
+class _Rooms:
+    """Public state id -> room term of one scene (what ``tasks._StateInfo.room`` gives)."""
+
+    def __init__(self, inp: AuditInputs, scene: str) -> None:
+        from evoworld_build.tasks import room_of
+
+        rec = inp.scenes[scene].index.receptacles
+        self._rooms = {receptacle_state_id(inp.root_seed, scene, r): room_of(g)
+                       for r, g in zip(rec.receptacle_id, rec.region_id, strict=True)}
+
+    def room(self, state_id: str) -> str:
+        return self._rooms.get(state_id, "unknown")
+
+
+def _activity_kind(inp: AuditInputs) -> np.ndarray:
+    """(n,) bool: the episode is an activity association question (its history may hold
+    the room's resident-activity rows and an older sighting beyond the target's last K)."""
+    if "answer_type" not in inp.joined.columns:
+        return np.zeros(len(inp.joined), dtype=bool)
+    return np.asarray([a == ACTIVITY_KIND for a in inp.column("answer_type")], dtype=bool)
+
+
+def _activity_room(inp: AuditInputs, lo: int, hi: int) -> str | None:
+    """The room of an episode's activity rows (flat history entries lo:hi), None if none."""
+    from evoworld_build.tasks import room_of
+
+    eh = inp.episode_history
+    regions = inp.history["region_id"].to_pylist() if "region_id" in inp.history.column_names else []
+    outcome = inp.history["outcome"].to_pylist()
+    for x in eh.rows[lo:hi]:
+        if x >= 0 and outcome[x] == "activity":
+            return room_of(regions[x])
+    return None
 
 
 def query_time_cutoff(inp: AuditInputs) -> list[dict[str, Any]]:
     """Rule (v) on the public history, and the history being the target's last K rows."""
     j = _frame(inp)
+    eh = inp.episode_history
     t = inp.history["t"].to_numpy(zero_copy_only=False)
+    qt = j.query_time.to_numpy()
     k = int(manifest_params.value("build/default", "history_capacity_k"))
+    n = len(j)
+    found = eh.rows >= 0
+    missing = _per_episode_count(~found, eh.episode, n)
+    ht = np.where(found, t[np.maximum(eh.rows, 0)] if len(t) else np.nan, np.nan)
+    late_mask = found & (ht > qt[eh.episode])
+    late = _per_episode_count(late_mask, eh.episode, n)
+    first_late = _first_per_episode(late_mask, eh.episode)
+    lengths = eh.lengths
+    # An activity association history is the target's last K rows plus its room's region
+    # history (tasks.eqa_region_history); history_is_last_k checks that list exactly.
+    activity = _activity_kind(inp)
     details = []
-    for _, r in j.iterrows():
-        rows = _history_rows(inp, r)
+    for i in range(n):
         problems = []
-        missing = sum(1 for x in rows if x < 0)
-        if missing:
-            problems.append(f"{missing} history evidence ids are not in the public history file")
-        ts = np.array([t[x] for x in rows if x >= 0])
-        late = ts > r.query_time
-        if late.any():
-            problems.append(f"{int(late.sum())} history rows after the query time (first t={ts[late][0]:.1f} > "
-                            f"{r.query_time:.1f})")
-        if len(rows) > k:
-            problems.append(f"{len(rows)} history rows, more than K={k}")
-        details.append("; ".join(problems) or None)
-    return episode_rows(FAMILY, "query_time_cutoff", j.episode_id.tolist(), [d is None for d in details],
+        if missing[i]:
+            problems.append(f"{missing[i]} history evidence ids are not in the public history file")
+        if late[i]:
+            problems.append(f"{int(late[i])} history rows after the query time (first t={t[eh.rows[first_late[i]]]:.1f} "
+                            f"> {qt[i]:.1f})")
+        if lengths[i] > k and not activity[i]:
+            problems.append(f"{lengths[i]} history rows, more than K={k}")
+        details.append(_join(problems))
+    return episode_rows(FAMILY, "query_time_cutoff", inp.column("episode_id"), [d is None for d in details],
                         details=details)
 
 
 def history_is_last_k(inp: AuditInputs) -> list[dict[str, Any]]:
-    """The public history is exactly the target's last K rows of its world's log at the query."""
+    """The public history is exactly the target's last K rows of its world's log at the query
+    (for an activity association question, followed by its room's region history)."""
     if (r := _needs_private(inp, "history_is_last_k")) is not None:
         return r
     from evoworld_build.memory import HistoryIndex
+    from evoworld_build.tasks import eqa_region_history
 
-    j = _frame(inp)
+    activity = _activity_kind(inp)
+    rooms: dict[str, _Rooms] = {}
+
     k = int(manifest_params.value("build/default", "history_capacity_k"))
     idx: dict[tuple[str, str], HistoryIndex] = {}
+    eh = inp.episode_history
     details = []
-    for _, r in j.iterrows():
-        sd = inp.scenes.get(r.scene_id)
+    for i, (scene, variant, oid, qt) in enumerate(zip(inp.column("scene_id"), inp.column("world_variant"),
+                                                      inp.column("object_id"), inp.column("query_time"),
+                                                      strict=True)):
+        sd = inp.scenes.get(scene)
         if sd is None:
             details.append("no private build products")
             continue
-        key = (r.scene_id, r.world_variant)
+        key = (scene, variant)
         if key not in idx:
-            idx[key] = HistoryIndex(sd.public_log(r.world_variant))
+            idx[key] = HistoryIndex(sd.public_log(variant))
         h = idx[key]
-        want = h.evidence[h.history(r.object_id, float(r.query_time), k)].tolist()
-        got = list(r.history_evidence_ids) if r.history_evidence_ids is not None else []
+        want = h.evidence[h.history(oid, float(qt), k)].tolist()
+        got = eh.ids[eh.offsets[i]:eh.offsets[i + 1]].tolist()
+        if activity[i]:
+            room = _activity_room(inp, eh.offsets[i], eh.offsets[i + 1])
+            if room is not None:
+                info = rooms.setdefault(scene, _Rooms(inp, scene))
+                want = list(dict.fromkeys(want + eqa_region_history(h, oid, float(qt), room, info, k)))
         details.append(None if want == got else
                        f"history has {len(got)} ids; the world's last {k} rows at the query are {len(want)} ids "
                        f"({len(set(want) ^ set(got))} differ)")
-    return episode_rows(FAMILY, "history_is_last_k", j.episode_id.tolist(), [d is None for d in details],
+    return episode_rows(FAMILY, "history_is_last_k", inp.column("episode_id"), [d is None for d in details],
                         details=details)
 
 
 def target_episode_correspondence(inp: AuditInputs) -> list[dict[str, Any]]:
     if (r := _needs_private(inp, "target_episode_correspondence")) is not None:
         return r
-    j = _frame(inp)
     slots = true_slots(inp)
-    obj_col = inp.history["object_id"].to_pylist()
+    eh = inp.episode_history
+    obj_col = np.asarray(inp.history["object_id"].to_pylist(), dtype=object)
+    objs = inp.column("object_id")
+    found = eh.rows >= 0
+    h_obj = np.where(found, obj_col[np.maximum(eh.rows, 0)] if len(obj_col) else None, None)
+    other = found & (h_obj != np.asarray(objs, dtype=object)[eh.episode] if len(eh.episode) else found)
+    has_other = set(np.unique(eh.episode[other]).tolist())
+    outcome = inp.history["outcome"].to_pylist()
+    activity = _activity_kind(inp)
     details = []
-    for i, r in j.iterrows():
+    for i, (scene, cur, cands, oid) in enumerate(zip(inp.column("scene_id"), inp.column("current_state"),
+                                                     inp.column("candidate_states"), objs, strict=True)):
         problems = []
-        if r.scene_id in inp.scenes:
-            want = _state_of_slot(inp, r.scene_id, int(slots[i]))
-            if want != r.current_state:
-                problems.append(f"current_state {r.current_state} but the replayed world has {want}")
-        cands = list(r.candidate_states) if r.candidate_states is not None else []
-        if r.current_state not in cands:
-            problems.append(f"current_state {r.current_state} is not among the candidate states")
-        others = {obj_col[x] for x in _history_rows(inp, r) if x >= 0} - {r.object_id}
-        if others:
-            problems.append(f"history rows about other objects: {sorted(others)[:3]}")
-        details.append("; ".join(problems) or None)
-    return episode_rows(FAMILY, "target_episode_correspondence", j.episode_id.tolist(),
+        if scene in inp.scenes:
+            want = _state_of_slot(inp, scene, int(slots[i]))
+            if want != cur:
+                problems.append(f"current_state {cur} but the replayed world has {want}")
+        cands = list(cands) if cands is not None else []
+        if cur not in cands:
+            problems.append(f"current_state {cur} is not among the candidate states")
+        if i in has_other:
+            lo, hi = eh.offsets[i], eh.offsets[i + 1]
+            # Resident-activity rows belong in an activity association history only.
+            others = {obj_col[x] for x in eh.rows[lo:hi]
+                      if x >= 0 and not (activity[i] and outcome[x] == "activity")} - {oid}
+            if others:
+                problems.append(f"history rows about other objects: {sorted(others)[:3]}")
+        details.append(_join(problems))
+    return episode_rows(FAMILY, "target_episode_correspondence", inp.column("episode_id"),
                         [d is None for d in details], details=details)
+
+
+def positive_sightings(inp: AuditInputs) -> np.ndarray:
+    """(n,) number of positive pre-query sightings in each episode's public history."""
+    def make() -> np.ndarray:
+        eh = inp.episode_history
+        outcome = np.asarray(inp.history["outcome"].to_pylist(), dtype=object)
+        t = inp.history["t"].to_numpy(zero_copy_only=False)
+        qt = _frame(inp).query_time.to_numpy()
+        found = eh.rows >= 0
+        r = np.maximum(eh.rows, 0)
+        seen = found & (outcome[r] == "seen" if len(outcome) else found) & (t[r] <= qt[eh.episode] if len(t) else found)
+        return _per_episode_count(seen, eh.episode, len(qt))
+
+    return _cached(inp, "_positive_sightings", make)
 
 
 def positive_observation(inp: AuditInputs) -> list[dict[str, Any]]:
     """Rule (i): at least one positive pre-query sighting in the history the agent gets."""
-    j = _frame(inp)
-    outcome = inp.history["outcome"].to_pylist()
-    t = inp.history["t"].to_numpy(zero_copy_only=False)
-    values, ok = [], []
-    for _, r in j.iterrows():
-        n = sum(1 for x in _history_rows(inp, r) if x >= 0 and outcome[x] == "seen" and t[x] <= r.query_time)
-        values.append(n)
-        ok.append(n >= 1)
+    values = [int(v) for v in positive_sightings(inp)]
+    ok = [v >= 1 for v in values]
     details = [None if g else "no positive sighting of the target in its public history" for g in ok]
-    return episode_rows(FAMILY, "positive_observation", j.episode_id.tolist(), ok, details=details,
+    return episode_rows(FAMILY, "positive_observation", inp.column("episode_id"), ok, details=details,
                         values=values, threshold=1)
 
 
@@ -553,48 +916,48 @@ def start_valid(inp: AuditInputs) -> list[dict[str, Any]]:
     """Rule (iv), geometric part: the start is on the floor and >= 3 m geodesic from the target."""
     if (r := _needs_private(inp, "start_valid")) is not None:
         return r
-    j = _frame(inp)
     min_d = float(manifest_params.value("build/default", "start_min_distance_m"))
+    geo = geodesic_table(inp)
     details, values = [], []
-    for _, r in j.iterrows():
-        sd = inp.scenes.get(r.scene_id)
-        if sd is None or r.start_pose is None or r.target_pose is None:
+    for i, (scene, start, target) in enumerate(zip(inp.column("scene_id"), inp.column("start_pose"),
+                                                   inp.column("target_pose"), strict=True)):
+        if scene not in inp.scenes or start is None or target is None:
             details.append("no start or target pose")
             values.append(None)
             continue
-        xy = np.asarray(r.start_pose[:2], float)
-        d = float(sd.index.nav.geodesic(xy, np.asarray(r.target_pose[:2], float)))
+        d = float(geo.to_target[i])
         problems = []
-        if not bool(np.asarray(sd.index.is_navigable(xy[None]))[0]):
+        if not geo.start_on_floor[i]:
             problems.append("start is not on the navigable floor")
         if not d >= min_d - PATH_TOL_M:
             problems.append(f"start is {d:.2f} m geodesic from the target (< {min_d} m)")
-        details.append("; ".join(problems) or None)
+        details.append(_join(problems))
         values.append(d)
-    return episode_rows(FAMILY, "start_valid", j.episode_id.tolist(), [d is None for d in details],
+    return episode_rows(FAMILY, "start_valid", inp.column("episode_id"), [d is None for d in details],
                         details=details, values=values, threshold=min_d)
 
 
 def budget_permits_search(inp: AuditInputs) -> list[dict[str, Any]]:
     if (r := _needs_private(inp, "budget_permits_search")) is not None:
         return r
-    j = _frame(inp)
     tasks = manifest_params.values("tasks/tasks")
     speed = float(tasks["agent_speed_m_s"])
     insp = float(tasks["inspection_time_s"])
     details, values = [], []
-    for _, r in j.iterrows():
-        oracle = float(r.oracle_path_m) if r.oracle_path_m is not None else math.inf
+    for oracle_m, b_path, b_insp, b_time in zip(inp.column("oracle_path_m"), inp.column("budget_path_m"),
+                                                inp.column("budget_inspections"), inp.column("budget_time_s"),
+                                                strict=True):
+        oracle = float(oracle_m) if oracle_m is not None else math.inf
         problems = []
-        if not oracle <= r.budget_path_m:
-            problems.append(f"oracle path {oracle} m exceeds the path budget {r.budget_path_m} m")
-        if r.budget_inspections < 1:
+        if not oracle <= b_path:
+            problems.append(f"oracle path {oracle} m exceeds the path budget {b_path} m")
+        if b_insp < 1:
             problems.append("no inspection allowed")
-        if not oracle / speed + insp <= r.budget_time_s + 1e-6:
-            problems.append(f"time budget {r.budget_time_s} s is below the oracle's {oracle / speed + insp:.1f} s")
-        details.append("; ".join(problems) or None)
-        values.append(r.budget_path_m - oracle)
-    return episode_rows(FAMILY, "budget_permits_search", j.episode_id.tolist(), [d is None for d in details],
+        if not oracle / speed + insp <= b_time + 1e-6:
+            problems.append(f"time budget {b_time} s is below the oracle's {oracle / speed + insp:.1f} s")
+        details.append(_join(problems))
+        values.append(b_path - oracle)
+    return episode_rows(FAMILY, "budget_permits_search", inp.column("episode_id"), [d is None for d in details],
                         details=details, values=values, threshold=0.0)
 
 
@@ -602,54 +965,55 @@ def goal_completeness(inp: AuditInputs) -> list[dict[str, Any]]:
     """Every success viewpoint of the true slot is a valid viewpoint, and no other."""
     if (r := _needs_private(inp, "goal_completeness")) is not None:
         return r
-    j = _frame(inp)
     slots = true_slots(inp)
     details = []
     wanted: dict[tuple[str, int], list] = {}  # (scene, slot) -> sorted success viewpoints
+    same: dict[tuple[str, int, int, bytes], bool] = {}  # memo: episodes share slots and viewpoint lists
+    tables: dict[str, Any] = {}  # viewpoints indexed by id, per scene
 
     def key(a: np.ndarray) -> list:
         return sorted(map(tuple, np.round(a, 6)))
 
-    for i, r in j.iterrows():
-        sd = inp.scenes.get(r.scene_id)
+    for i, (scene, vps) in enumerate(zip(inp.column("scene_id"), inp.column("valid_viewpoints"), strict=True)):
+        sd = inp.scenes.get(scene)
         s = int(slots[i])
         if sd is None or s < 0:
             details.append("target slot unknown")
             continue
-        if (r.scene_id, s) not in wanted:
+        if (scene, s) not in wanted:
             ids = sd.index.success_viewpoints(sd.index.slots.slot_id.iloc[s])
-            vps = sd.index.viewpoints.set_index("viewpoint_id")
-            want = vps.loc[ids, ["x", "y", "z", "yaw", "pitch"]].to_numpy(float) if ids else np.zeros((0, 5))
-            wanted[(r.scene_id, s)] = key(want)
-        want_key, got = wanted[(r.scene_id, s)], _viewpoints(r)
-        details.append(None if want_key == key(got) else
+            if scene not in tables:
+                tables[scene] = sd.index.viewpoints.set_index("viewpoint_id")
+            want = tables[scene].loc[ids, ["x", "y", "z", "yaw", "pitch"]].to_numpy(float) if ids else np.zeros((0, 5))
+            wanted[(scene, s)] = key(want)
+        want_key, got = wanted[(scene, s)], _viewpoint_array(vps)
+        memo = (scene, s, got.shape[0], got.tobytes())
+        if memo not in same:
+            same[memo] = want_key == key(got)
+        details.append(None if same[memo] else
                        f"{len(got)} valid viewpoints but the true slot has {len(want_key)} success viewpoints")
-    return episode_rows(FAMILY, "goal_completeness", j.episode_id.tolist(), [d is None for d in details],
+    return episode_rows(FAMILY, "goal_completeness", inp.column("episode_id"), [d is None for d in details],
                         details=details)
 
 
 def not_solved_at_start(inp: AuditInputs) -> list[dict[str, Any]]:
     if (r := _needs_private(inp, "not_solved_at_start")) is not None:
         return r
-    j = _frame(inp)
-    geo = _geodesics(inp)
+    geo = geodesic_table(inp)
     details, values = [], []
-    for i, r in j.iterrows():
-        g = geo.get(i, np.zeros(0))
-        best = float(g.min()) if len(g) else math.inf
+    for best, radius in zip(geo.nearest_goal.tolist(), inp.column("success_radius_m"), strict=True):
         values.append(best)
-        details.append(None if best > r.success_radius_m else
+        details.append(None if best > radius else
                        f"a valid viewpoint is {best:.2f} m from the start, within the success radius "
-                       f"{r.success_radius_m} m: the episode is solved at its start")
-    return episode_rows(FAMILY, "not_solved_at_start", j.episode_id.tolist(), [d is None for d in details],
+                       f"{radius} m: the episode is solved at its start")
+    return episode_rows(FAMILY, "not_solved_at_start", inp.column("episode_id"), [d is None for d in details],
                         details=details, values=values)
 
 
 def candidates_well_formed(inp: AuditInputs) -> list[dict[str, Any]]:
-    j = _frame(inp)
     details = []
-    for _, r in j.iterrows():
-        c = list(r.candidate_states) if r.candidate_states is not None else []
+    for cands in inp.column("candidate_states"):
+        c = list(cands) if cands is not None else []
         problems = []
         if not c or c[-1] != "unknown":
             problems.append("candidate states do not end with the 'unknown' (not found) state")
@@ -657,8 +1021,8 @@ def candidates_well_formed(inp: AuditInputs) -> list[dict[str, Any]]:
             problems.append("duplicate candidate states")
         if len(c) < 3:
             problems.append(f"only {len(c)} candidates")
-        details.append("; ".join(problems) or None)
-    return episode_rows(FAMILY, "candidates_well_formed", j.episode_id.tolist(), [d is None for d in details],
+        details.append(_join(problems))
+    return episode_rows(FAMILY, "candidates_well_formed", inp.column("episode_id"), [d is None for d in details],
                         details=details)
 
 

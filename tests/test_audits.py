@@ -52,6 +52,59 @@ def test_strata_bins():
     assert statistics._bin(float("inf"), [1, 6, 24], "h") == "none"
 
 
+def test_slots_at_equals_replaying_the_timeline():
+    """The vectorised per-object lookup gives tl.state_at(t)[o] for every (o, t), ties included."""
+    from evoworld_build.observation import ObjectSet, WorldTimeline
+
+    g = seeding.rng(11, "test-slots-at")
+    n_obj, n_ev = 7, 400
+    objects = ObjectSet(tuple(f"obj_{k}" for k in range(n_obj)), ("mug",) * n_obj)
+    t = np.round(g.uniform(0, 1000, n_ev))  # rounded: many events share a time
+    tl = WorldTimeline(objects, g.integers(-1, 20, n_obj), t, g.integers(0, n_obj, n_ev), g.integers(-1, 20, n_ev))
+    q_obj, q_t = g.integers(0, n_obj, 300), np.concatenate([t[:100], g.uniform(-10, 1010, 200)])
+    got = validity.slots_at(tl, q_obj, q_t)
+    want = [tl.state_at(float(tt))[o] for o, tt in zip(q_obj, q_t, strict=True)]
+    assert got.tolist() == [int(w) for w in want]
+
+
+def test_geodesics_from_starts_equal_geodesic_many(scenes_root):
+    """Batched Dijkstra fields give NavGrid.geodesic_many's values bit for bit (real stage)."""
+    from evoworld_build import hssd, navgrid, tolerances
+    from evoworld_build.replay import raycaster_for
+
+    cfg = scenes_root / "habitat-sim-test-assets" / "test_assets" / "scenes" / "simple_room.stage_config.json"
+    scene = hssd.scene_from_configs("simple_room", stage_config=cfg)
+    params = tolerances.load_params({"allow_outdoor": True})
+    nav = navgrid.build_navgrid(raycaster_for(scene, params), params, scene.regions)
+    g = seeding.rng(3, "test-geodesics")
+    starts = nav.random_points(12, g)
+    starts[0] = [100.0, 100.0]  # off the grid: every geodesic from it is inf
+    points = np.concatenate([nav.random_points(150, g), g.uniform(-6, 6, (50, 2))])  # some off the floor
+    owner = g.integers(0, len(starts), len(points))
+    got = validity.geodesics_from_starts(nav, starts, points, owner)
+    want = np.array([nav.geodesic_many(starts[o], points[q:q + 1])[0] for q, o in enumerate(owner)])
+    assert np.isfinite(want).sum() > 100 and np.isinf(want).any()
+    assert np.array_equal(got, want)
+
+
+def test_lookup_and_fast_ids_match_their_definitions():
+    assert inputs.lookup(["a", "b", "a", "c"], ["a", "c", "x", "b"]).tolist() == [2, 3, -1, 1]  # last wins
+    secret = seeding.id_secret(20260101)
+    ids = leakage._GroupIds(leakage._keyed_hex(secret), secret, "scene-a", "hh_1", ["N1", "P"])
+    assert ids.verified((0, 7, 12345))
+    assert ids.episode(5, 1, 2) == seeding.opaque_id(secret, "scene-a", "hh_1", "episode", 5, "P", "random",
+                                                     prefix="ep_")
+
+
+def test_canonical_codes_follow_repr():
+    vals = [1.0, 1.0, -0.0, 0.0, float("nan"), None, "None", "a", "a", np.array([1, 2]), np.array([1, 2]), 3]
+    codes = leakage._canon_codes(vals)
+    reprs = [repr(leakage._canon(v)) for v in vals]
+    for a in range(len(vals)):
+        for b in range(len(vals)):
+            assert (codes[a] == codes[b]) == (reprs[a] == reprs[b]), (vals[a], vals[b])
+
+
 def test_unknown_check_is_refused(tmp_path):
     from evoworld_build.errors import AuditError
 
