@@ -29,7 +29,8 @@ SUBCOMMANDS: tuple[tuple[str, str], ...] = (
     ("evoworld_build.cli_release", "release_group"),
     ("evoworld_build.cli_release", "review_group"),
     ("evoworld_build.cli_export", "export_command"),
-
+    ("evoworld_build.cli_agent", "agent_group"),
+    ("evoworld_build.cli_validate", "validate_solvability"),
 )
 
 

@@ -35,6 +35,7 @@ from typing import Any
 
 import numpy as np
 
+from . import params as manifest_params
 from . import parquet_io, schemas, seeding
 from .errors import EvaluationError, describe
 from .metrics import MetricParams
@@ -195,6 +196,7 @@ class HighLevelEnv:
             raise EvaluationError(msg)
         self.cand_recs = np.array([world.rec_of_state[s] for s in self.candidates], dtype=np.int64)
         self.secret = seeding.id_secret(world.root_seed, AGENT_EVIDENCE_PURPOSE)
+        self.min_new_coverage = float(manifest_params.value("build/default", "negative_update_new_coverage"))
         self.reset()
 
     # -- state ----------------------------------------------------------------------------
@@ -218,6 +220,7 @@ class HighLevelEnv:
         self.at_vp: int | None = None  # viewpoint row the agent stands at (None: elsewhere)
         self.last_inspected: str | None = None
         self.inspected: set[str] = set()
+        self.inspected_vps: set[int] = set()  # viewpoint rows INSPECT has looked from
         self.view_pose = self._camera_pose()
         self.trace = EpisodeTrace()
         self._views = 0
@@ -305,6 +308,38 @@ class HighLevelEnv:
         d = self.w.index.nav.geodesic_many(self.xy, self.w.vp_xy[rows])
         k = int(np.argmin(d))
         return int(rows[k]) if np.isfinite(d[k]) else None
+
+    def _inspect_vp(self, rec: int) -> int | None:
+        """Viewpoint INSPECT(state) looks from: the nearest viewpoint of the state that adds
+        new coverage dC > delta_C of its surface (paper: a new viewpoint reopens a candidate,
+        multi-view reinspection), else the nearest not yet inspected from, else the nearest.
+        On a first inspection this is usually the nearest; a repeated INSPECT of a large
+        receptacle walks round it instead of looking from the same spot again."""
+        rows = self.w.vp_rows.get(rec)
+        if rows is None or len(rows) == 0:
+            return None
+        d = self.w.index.nav.geodesic_many(self.xy, self.w.vp_xy[rows])
+        reach = np.isfinite(d)
+        if not reach.any():
+            return None
+        mine = self.w.model.sample_rec == rec
+        new = (self.w.index.viewpoint_cover[rows] & ~self.union_bits & mine).sum(axis=1) / max(int(mine.sum()), 1)
+        ok = reach & (new > self.min_new_coverage)
+        if ok.any():
+            return int(rows[np.flatnonzero(ok)[int(np.argmin(d[ok]))]])
+        fresh = reach & np.array([int(r) not in self.inspected_vps for r in rows])
+        if not fresh.any():
+            return int(rows[np.flatnonzero(reach)[int(np.argmin(d[reach]))]])
+        if not self.inspected_vps:
+            return int(rows[np.flatnonzero(fresh)[int(np.argmin(d[fresh]))]])
+        # Everything of the state was covered and still no sighting: look from the fresh
+        # viewpoint farthest from those already used (walk round it), ties the nearest.
+        used = self.w.vp_xy[sorted(self.inspected_vps)]
+        xy = self.w.vp_xy[rows]
+        spread = np.min(np.linalg.norm(xy[:, None, :] - used[None, :, :], axis=2), axis=1)
+        cand = np.flatnonzero(fresh)
+        k = cand[np.lexsort((d[cand], -np.round(spread[cand], 6)))[0]]
+        return int(rows[k])
 
     def _travel_chunk(self, vp_row: int) -> tuple[bool, str]:
         """Move up to one chunk toward a viewpoint; returns (arrived, end_reason)."""
@@ -451,7 +486,7 @@ class HighLevelEnv:
         if self.inspections >= int(self.pub["budget_inspections"]):
             return "budget_inspections"
         rec = self.w.rec_of_state[state]
-        vp = self._goal_vp(rec)
+        vp = self._inspect_vp(rec)
         if vp is None:
             return "unreachable"
         ev, reason = self._travel_to(vp)
@@ -461,6 +496,7 @@ class HighLevelEnv:
         obs["arrived"] = True
         revisit = state in self.inspected
         self.inspected.add(state)
+        self.inspected_vps.add(vp)
         self.inspections += 1
         self.last_inspected = state
         ev, facts = self._view(self.w.model.viewpoint_geometry([vp])[0], "inspect")

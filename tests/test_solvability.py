@@ -1,0 +1,188 @@
+"""The solvability gate and the validation tables on a real build of the default house."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import pytest
+from click.testing import CliRunner
+
+from evoworld_build import evaluator, release, solvability
+from evoworld_build.cli_validate import validate_solvability
+from evoworld_build.errors import AuditError
+from evoworld_build.metrics import MetricParams
+from evoworld_build.queries import TaskParams
+from tests.evaluation_fixtures import built_scene
+
+
+@pytest.fixture(scope="module")
+def scene() -> Path:
+    return built_scene()
+
+
+@pytest.fixture(scope="module")
+def seed() -> int:
+    return evaluator.dev_root_seed()
+
+
+# -- pure table logic --------------------------------------------------------------------------
+
+
+def _rows(n_queries: int, proto: str) -> list[dict]:
+    return [{"episode_id": f"ep_{proto}_{q}_{v}", "query_id": f"q_{proto}_{q:02d}", "task_type": proto}
+            for q in range(n_queries) for v in solvability.VARIANTS]
+
+
+def test_paired_sample_keeps_whole_groups_per_protocol():
+    rows = _rows(5, "N1") + _rows(4, "N4")
+    got = solvability.paired_sample(rows, 4)  # ceil(4 / 3) = 2 queries per protocol
+    assert len(got) == 12
+    by_q: dict[str, int] = {}
+    for r in got:
+        by_q[r["query_id"]] = by_q.get(r["query_id"], 0) + 1
+    assert sorted(by_q) == ["q_N1_00", "q_N1_01", "q_N4_00", "q_N4_01"]
+    assert set(by_q.values()) == {3}
+    assert solvability.paired_sample(list(reversed(rows)), 4) == got  # order-independent
+    assert len(solvability.paired_sample(rows, None)) == len(rows)
+
+
+def _summary(method: str, static: float, routine: float, random: float, kind: str = "baseline") -> dict:
+    def m(v):
+        return {"SR": {"value": v}, "SPL": {"value": v / 2}, "_episodes": {"value": 10}}
+    return {"method": method, "label": method, "kind": kind, "ranked": kind != "diagnostic", "episodes": 30,
+            "overall": m((static + routine + random) / 3),
+            "strata": {"world_variant": {"static": m(static), "routine": m(routine), "random": m(random)},
+                       "protocol": {"N1": m(0.5)}}, "beliefs": {}}
+
+
+def test_paired_world_table_and_routine_gain():
+    t = solvability.paired_world_table([_summary("last_seen", 0.9, 0.4, 0.3),
+                                        _summary("reference", 0.85, 0.6, 0.35, "reference")])
+    ls, ref = t["rows"]
+    assert ls["static_sr_pct"] == pytest.approx(90.0) and ls["routine_gain_over_last_seen_pts"] is None
+    assert ref["routine_gain_over_last_seen_pts"] == pytest.approx(20.0)
+    assert ref["random_n"] == 10
+
+
+def test_evidence_update_table_reads_after_update_beliefs():
+    s = _summary("reference_hard_removal", 0.5, 0.5, 0.5, "reference")
+    s["beliefs"] = {"overall": {"Top-1": {"value": 0.9}},
+                    "strata": {"update": {"after_update": {"Top-1": {"value": 0.4}, "NLL": {"value": 11.5},
+                                                           "True-state rank": {"value": 10.1}, "ECE": {"value": 0.2},
+                                                           "_episodes": {"value": 7}}}}}
+    rows = solvability.evidence_update_table([s, _summary("last_seen", 1, 1, 1)])["rows"]
+    assert len(rows) == 1
+    r = rows[0]
+    assert r["label"] == "Hard Removal" and r["scored_on"] == "after_update"
+    assert r["top1_pct"] == pytest.approx(40.0) and r["nll"] == 11.5 and r["beliefs_scored"] == 7
+
+
+def test_reference_variants_become_methods(tmp_path):
+    models = {"last_seen": tmp_path / "ls.json", "reference": tmp_path / "ref.json"}
+    methods = solvability.build_methods(models)
+    names = [m.name for m in methods]
+    assert names[0] == "last_seen"
+    assert {"reference", "reference_top1", "reference_no_update", "reference_hard_removal", "reference_bayes",
+            "reference_bayes_calibrated"} <= set(names)
+    ref = next(m for m in methods if m.name == "reference_bayes")
+    assert ref.argv[-2:] == ["--variant", "bayes"] and str(models["reference"]) in ref.argv
+    assert all(m.ranked for m in methods)
+
+
+# -- the oracle on a real build ----------------------------------------------------------------
+
+
+def test_oracle_gate_covers_every_test_episode(scene, seed):
+    """The oracle runs on every retained test episode and names each one it cannot solve.
+
+    The 100% requirement itself is :func:`test_gate_on_every_retained_episode` (slow). With
+    the environment's current INSPECT (always the state's nearest viewpoint) a target at the
+    far end of a large receptacle cannot be verified through the agent's actions, so the
+    oracle can end on ``budget_inspections`` after inspecting the true state; anything else
+    (an unreachable goal, a wrong state) would be a build bug.
+    """
+    gate = solvability.oracle_gate(scene, ["test"], root_seed=seed, p=MetricParams.from_manifest(),
+                                   task=TaskParams.from_manifest())
+    eps = evaluator.load_episodes(scene, "test", solvability.ORACLE_FAMILIES, with_history=False)
+    assert gate["episodes"] == len(eps.public) > 0
+    assert sum(v["episodes"] for v in gate["per_split"]["test"]["by_protocol"].values()) == gate["episodes"]
+    assert gate["passed"] == (gate["solved"] == gate["episodes"])
+    assert gate["share_solved"] >= 0.9, gate["failures"][:3]
+    for f in gate["failures"]:
+        assert f["end_reason"] == "budget_inspections", f
+    assert "excluded from rankings" in gate["label"]
+
+
+def test_gate_fails_when_an_episode_is_unsolvable(scene, seed, tmp_path):
+    """A budget too short to reach the target makes the oracle fail, and the gate says so."""
+    p, task = MetricParams.from_manifest(), TaskParams.from_manifest()
+    eps = evaluator.load_episodes(scene, "test", solvability.AGENT_FAMILIES, with_history=False)
+    rows = solvability.paired_sample(eps.public, 1)
+    assert rows
+    starved = [{**r, "budget_path_m": 0.5} for r in rows]
+    method = solvability.Method(solvability.ORACLE, solvability.ORACLE_LABEL, "diagnostic", None, ranked=False)
+    run = solvability.run_method(method, eps, starved, solvability.Worlds(seed), p=p, task=task)
+    assert not any(r["success"] for r in run.records.values())
+    assert {r["end_reason"] for r in run.records.values()} == {"budget_path"}
+    report = {"gate": {"passed": False, "solved": 0, "episodes": len(rows),
+                       "failures": [{"episode_id": r["episode_id"], "task_type": r["task_type"],
+                                     "end_reason": r["end_reason"], "stop_checks": {}}
+                                    for r in run.records.values()]}}
+    with pytest.raises(AuditError, match="solvability gate failed: the oracle solved 0 of"):
+        solvability.require_gate(report, tmp_path)
+
+
+def test_validate_end_to_end_with_baseline_agents(scene, tmp_path):
+    """Oracle gate on a sample, two baseline agents through the protocol, tables, the card."""
+    out = tmp_path / "solv"
+    args = ["--build", str(scene), "--out", str(out), "--limit", "3", "--oracle-limit", "3",
+            "--oracle-split", "test", "--methods", "uniform,last_seen", "--no-reference"]
+    res = CliRunner().invoke(validate_solvability, args, catch_exceptions=False)
+    assert res.exit_code == 0, res.output
+    report = json.loads((out / "solvability.json").read_text())
+    assert report["gate"]["passed"] and report["gate"]["episodes"] > 0
+    names = [m["method"] for m in report["methods"]]
+    assert names == ["uniform", "last_seen", solvability.ORACLE]
+    oracle = report["methods"][-1]
+    assert oracle["ranked"] is False and oracle["overall"]["SR"]["value"] == 1.0
+    for m in report["methods"]:
+        assert m["episodes"] == report["sample"]["episodes"] > 0
+        assert m["agent_failures"] == {}, m["agent_failures"]
+        assert 0.0 <= m["overall"]["SR"]["value"] <= 1.0
+    # Last Seen reports its belief with its first action: scored as the initial belief.
+    ls = report["methods"][1]
+    assert ls["beliefs"]["updates"] == ls["episodes"]
+    pw = {r["method"]: r for r in report["tables"]["paired_worlds"]["rows"]}
+    assert set(pw) == set(names)
+    assert all(pw[m][f"{v}_n"] > 0 for m in names for v in solvability.VARIANTS)
+    pred = {r["predictor"]: r for r in report["tables"]["prediction"]["rows"]}
+    assert set(pred) == {"uniform", "last_seen", "object_frequency", "time_frequency", "markov"}
+    assert pred["last_seen"]["top1_pct"] > pred["uniform"]["top1_pct"]
+    md = (out / "solvability.md").read_text()
+    assert "## Paired worlds" in md and "Oracle Current State (diagnostic" in md
+    assert (out / "models" / "last_seen.json").is_file()
+    card = release.dataset_card("1.0.0", {"P": {"test": 1}}, {}, {"passed": True, "checks": []}, [scene.name], {},
+                                solvability=report)
+    assert "## Solvability and baselines" in card and "excluded from rankings" in card
+    assert str(scene) not in card  # aggregates only: no build paths in the public card
+
+
+@pytest.mark.slow
+def test_gate_on_every_retained_episode(scene, seed):
+    """The issue's gate: the oracle solves 100% of retained navigation episodes (all splits)."""
+    gate = solvability.oracle_gate(scene, list(evaluator.SPLITS), root_seed=seed, p=MetricParams.from_manifest(),
+                                   task=TaskParams.from_manifest())
+    assert gate["passed"], f"{len(gate['failures'])} unsolved, first: {gate['failures'][:2]}"
+
+
+def test_baseline_agent_speaks_the_protocol(scene, tmp_path):
+    """agents/baseline.py through the evaluator's own `evaluate_agent` (subprocess, scrubbed env)."""
+    from evoworld_build import predictors
+
+    model = predictors.fit("last_seen", scene).save(tmp_path / "ls.json")
+    agent = f"{sys.executable} {Path(solvability.REPO_ROOT) / 'agents' / 'baseline.py'} --predictor last_seen " \
+            f"--model {model}"
+    res = evaluator.evaluate_agent(scene, "test", agent, out_dir=tmp_path / "run", limit=4)
+    assert res["completed"] == 4 and res["agent_failures"] == {}
