@@ -3,15 +3,16 @@
 
 from __future__ import annotations
 
-import tempfile
+import shutil
+import time
 from pathlib import Path
+from typing import Any
 
 import click
 
-from . import catalog, config, pipeline, release
-from .cli_build import _known_scene, _publish_outputs, read_seed
-from .errors import AuditError
-from .stages import config_hash, run_pipeline
+from . import catalog, config, executors, pipeline, release, scale
+from .cli_build import read_seed
+from .errors import AuditError, SceneError
 
 SEED_HELP = "File holding the secret root seed (default $EVOWORLD_SEED_FILE; else the public dev seed)."
 
@@ -52,50 +53,126 @@ def audit_command(path: Path, seed_file: Path | None, private_dir: Path | None, 
 
 
 def build_scenes(scene_ids: list[str], *, root_seed: int, cache: Path | None, staging: Path,
-                 queries_per_day: int | None) -> list[release.SceneBuild]:
-    """Build each scene as ``evoworld build-scene`` does and publish it under ``staging``."""
-    builds = []
-    overrides = {"queries_per_scene_day": queries_per_day} if queries_per_day else None
-    for sid in scene_ids:
-        _known_scene(sid, None)
-        cfg = pipeline.build_config(sid, external=False, task_overrides=overrides)
-        result = run_pipeline(pipeline.build_scene_stages(external=False), config=cfg, root_seed=root_seed,
-                              cache=cache or config.cache_dir(), external=pipeline.external_inputs(None))
-        _publish_outputs(result.outputs, staging / sid)
-        builds.append(release.SceneBuild(sid, staging / sid, config_hash(cfg)))
-        click.echo(f"built {sid}")
+                 queries_per_day: int | None, executor: Any = None) -> list[release.SceneBuild]:
+    """Build, publish and audit each scene under ``staging`` (as ``evoworld build-scene``
+    does, plus the scene's audit); raises SceneError when a scene fails."""
+    builds, failed, _ = executors.build_scenes(scene_ids, root_seed=root_seed, cache=cache or config.cache_dir(),
+                                               staging=staging, queries_per_day=queries_per_day,
+                                               executor=executor or executors.LocalExecutor(1))
+    if failed:
+        raise SceneError("; ".join(f"scene {k} failed: {v}" for k, v in sorted(failed.items())))
     return builds
+
+
+def _progress_bar(scene_ids: list[str]):
+    """One bar over every scene's stages and audit, then the release steps; with time left."""
+    from tqdm import tqdm
+
+    per_scene = len(pipeline.build_scene_stages(external=False)) + 1
+    done: dict[str, int] = {}
+    bar = tqdm(total=len(scene_ids) * per_scene + len(RELEASE_STEPS), desc="release", unit="step",
+               dynamic_ncols=True)
+
+    def on_progress(sid: str, step: str) -> None:
+        n = per_scene - done.get(sid, 0) if step == "cached" else 1
+        done[sid] = done.get(sid, 0) + n
+        bar.set_postfix_str(f"{sid} {step}")
+        bar.update(n)
+
+    def on_done(outcome) -> None:
+        rest = per_scene - done.get(outcome.scene_id, 0)  # a failed scene skips its remaining steps
+        if rest > 0:
+            done[outcome.scene_id] = per_scene
+            bar.update(rest)
+        if not outcome.ok:
+            bar.write(f"scene {outcome.scene_id} FAILED: {outcome.reason}")
+
+    def on_step(step: str) -> None:
+        bar.set_postfix_str(step)
+        bar.update(1)
+
+    return bar, on_progress, on_done, on_step
+
+
+#: The release steps after the scenes (one bar tick each; see release.make_release).
+RELEASE_STEPS = ("scene audits", "shards", "scene products", "release audit", "card and checksums")
+
+
+def _scene_ids(scenes: tuple[str, ...], manifest: Path | None) -> list[str]:
+    if scenes and manifest:
+        raise click.UsageError("give scenes with --scene or with --scenes-manifest, not both")
+    if manifest is not None:
+        return scale.load_scene_manifest(manifest)
+    return list(scenes) or [catalog.default_scene_id()]
 
 
 @click.group("release", invoke_without_command=True)
 @click.option("--version", "version", default=None, help="Release version MAJOR.MINOR.PATCH.")
 @click.option("--out", type=click.Path(path_type=Path), default=None, help="Folder to write the release into.")
 @click.option("--scene", "scenes", multiple=True, help="Scene ids (repeatable; default: the default house).")
+@click.option("--scenes-manifest", type=click.Path(exists=True, dir_okay=False, path_type=Path), default=None,
+              help="JSON file listing the scenes (e.g. manifests/release/paper_scale.json: the 54-scene release).")
 @click.option("--seed-file", type=click.Path(exists=True, dir_okay=False, path_type=Path), default=None,
               envvar="EVOWORLD_SEED_FILE", help=SEED_HELP)
 @click.option("--cache", type=click.Path(path_type=Path), default=None, help="Stage cache folder.")
 @click.option("--queries-per-day", type=click.IntRange(1, 1000), default=None,
               help="Query groups per scene-day (default from manifests/tasks/tasks.json).")
+@click.option("--executor", type=click.Choice(list(executors.EXECUTORS)), default="local", show_default=True,
+              help="Where scenes are built: a local process pool, or Ray.")
+@click.option("--workers", type=click.IntRange(1, 4096), default=None,
+              help="Scenes built at once (default: CPU count; for Ray: no cap, or the local Ray's CPUs).")
+@click.option("--address", default=None, help="Ray cluster to use (e.g. auto or head:6379; default: start a "
+                                              "local Ray for the run). Only with --executor ray.")
+@click.option("--staging", type=click.Path(path_type=Path), default=None,
+              help="Folder for built scenes (default OUT/.staging-<name>-<version>); a rerun resumes from it.")
+@click.option("--keep-staging", is_flag=True, help="Keep the staging folder after a successful release.")
 @click.pass_context
 def release_group(ctx: click.Context, version: str | None, out: Path | None, scenes: tuple[str, ...],
-                  seed_file: Path | None, cache: Path | None, queries_per_day: int | None) -> None:
-    """Build, audit and write a versioned release: evoworld release --version X.Y.Z --out DIR."""
+                  scenes_manifest: Path | None, seed_file: Path | None, cache: Path | None,
+                  queries_per_day: int | None, executor: str, workers: int | None, address: str | None,
+                  staging: Path | None, keep_staging: bool) -> None:
+    """Build, audit and write a versioned release: evoworld release --version X.Y.Z --out DIR.
+
+    Scenes are built in parallel (one unit = one scene and its three worlds), each audited
+    once; a build killed at any point resumes when rerun with the same arguments and ends
+    with the same bytes. A scene that fails is reported with its reason and left out.
+    """
     if ctx.invoked_subcommand is not None:
         return
     if version is None or out is None:
         raise click.UsageError("evoworld release needs --version X.Y.Z and --out DIR (or a subcommand: verify)")
     release.check_version(version)
     root_seed = _seed(seed_file)
-    scene_ids = list(scenes) or [catalog.default_scene_id()]
+    release.check_release_seed(root_seed)
+    scene_ids = _scene_ids(scenes, scenes_manifest)
+    ex = executors.make_executor(executor, workers=workers, address=address)
     out.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(prefix=".staging-", dir=out) as tmp:
-        builds = build_scenes(scene_ids, root_seed=root_seed, cache=cache, staging=Path(tmp),
-                              queries_per_day=queries_per_day)
-        res = release.make_release(version, out, builds, root_seed=root_seed, echo=click.echo)
-    click.echo(f"release {version}: {res.public_dir} (private bundle: {res.private_dir})")
+    public_dir, _ = release.folder_names(out, version)
+    staging = staging or out / f".staging-{public_dir.name}"
+    bar, on_progress, on_done, on_step = _progress_bar(scene_ids)
+    start = time.perf_counter()
+    try:
+        builds, failed, outcomes = executors.build_scenes(scene_ids, root_seed=root_seed, cache=cache or config.cache_dir(),
+                                                   staging=staging, queries_per_day=queries_per_day, executor=ex,
+                                                   on_progress=on_progress, on_done=on_done)
+        res = release.make_release(version, out, builds, root_seed=root_seed, echo=bar.write, failed_scenes=failed,
+                                   on_step=on_step)
+    finally:
+        bar.close()
+    if not keep_staging:
+        shutil.rmtree(staging, ignore_errors=True)
+    click.echo(f"release {version}: {res.public_dir} (private bundle: {res.private_dir}) "
+               f"in {time.perf_counter() - start:.0f} s")
     for cfg, by_split in sorted(res.sizes.items()):
         click.echo(f"  {cfg:8s} " + "  ".join(f"{s}={n}" for s, n in sorted(by_split.items())))
     click.echo(f"  excluded before release: {len(res.excluded)} episodes; audit passed: {res.audit_passed}")
+    ok = [o.summary for o in outcomes if o.ok]
+    changes = {v: sum(s["state_changes"].get(v, 0) for s in ok) for v in ("routine", "random")}
+    tasks = sum(n for cfg, by in res.sizes.items() if cfg != release.HISTORY for n in by.values())
+    click.echo(f"  {len(ok)} scenes, {sum(s['days'] for s in ok)} scene-days, state changes (world events) "
+               f"routine {changes['routine']} / random {changes['random']}, {tasks} tasks")
+    for sid, reason in sorted(res.failed_scenes.items()):
+        click.echo(f"  WARNING: scene {sid} failed and is not in the release: {reason}")
 
 
 @release_group.command("verify")

@@ -35,7 +35,7 @@ import json
 import re
 import shutil
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -85,11 +85,79 @@ def shard_name(split: str, i: int, n: int) -> str:
 
 @dataclass
 class SceneBuild:
-    """One built scene: its published folder (``<staging>/<scene>``, build layout)."""
+    """One built scene: its published folder (``<staging>/<scene>``, build layout).
+
+    ``audit`` is the scene's audit when it was already run (by the worker that built it,
+    :func:`evoworld_build.scale.run_scene_job`); :func:`make_release` audits it otherwise.
+    """
 
     scene_id: str
     folder: Path
     config_hash: str
+    audit: SceneAudit | None = None
+
+
+#: Audit checks that depend on how the release lays rows into files (row positions, file
+#: names and sizes, splits, exclusions, the merged and filtered history) or on the written
+#: files themselves. They run on the written release. Every other check reads one scene's
+#: products and its episode rows and ids, which the merge copies unchanged, so it runs
+#: once, per scene, before the merge (:func:`audit_scene`): each episode's physical
+#: validity, id derivability and patrol independence are audited once, not twice.
+RELEASE_ROW_CHECKS = ("query_time_cutoff", "history_is_last_k", "positive_observation", "candidates_well_formed",
+                      "future_timestamps", "private_values", "cross_split_duplicates",
+                      "transition_groups_within_split", "paired_variants_consistent")
+#: Checks run once over every episode of the release, on the few columns they read (a
+#: statistical test: one scene's slice would be a small sample tested many times over).
+RELEASE_WIDE_CHECKS = {"answer_correlation": (("episode_id", "query_id", "pair_group_id", "candidate_states"),
+                                              ("episode_id", "world_variant", "mobility", "transition_class",
+                                               "current_state"))}
+RELEASE_FILE_CHECKS = ("private_columns", "seed_in_public_files", "public_file_schema")
+
+
+@dataclass
+class SceneAudit:
+    """One scene's audit before the merge: excluded episodes (id -> first failed blocking
+    check, whole pair groups) and the per-check summary (``CheckSummary.to_dict()`` rows)."""
+
+    excluded: dict[str, str]
+    summary: list[dict[str, Any]]
+    episodes: int
+    manifest_dir: Path | None = None
+
+
+def audit_scene(sb: SceneBuild, root_seed: int, *, out_dir: Path | None = None) -> SceneAudit:
+    """Run every check over one built scene; episodes failing a blocking per-episode check
+    are excluded with their pair group. A blocking release-level failure raises
+    LeakageError (nothing of that scene may be released). ``out_dir`` gets the manifest."""
+    from audits import inputs as audit_inputs
+    from audits import runner
+
+    inp = audit_inputs.load_build(sb.folder, root_seed)
+    rep = runner.run(inp)
+    release_level = [s for s in rep.blocking_failures if s.release_rows_failed]
+    if release_level:
+        names = ", ".join(f"{s.check} ({s.first_failure})" for s in release_level[:3])
+        msg = f"scene {sb.scene_id}: blocking release-level audit failures, nothing released: {names}"
+        raise LeakageError(msg)
+    pub = inp.public
+    group_of = dict(zip(pub["episode_id"].to_pylist(), pub["pair_group_id"].to_pylist(), strict=True))
+    bad_groups: dict[str, str] = {}
+    for e, checks in sorted(rep.failed_episodes().items()):
+        bad_groups.setdefault(group_of[e], checks[0])
+    excluded = {e: bad_groups[g] for e, g in sorted(group_of.items()) if g in bad_groups}
+    runner.record_exclusions(rep, excluded)
+    if out_dir is not None:
+        runner.write_manifest(rep, out_dir)
+    return SceneAudit(excluded, [s.to_dict() for s in rep.summary], pub.num_rows, out_dir)
+
+
+def check_release_seed(root_seed: int) -> None:
+    """Refuse a public seed for a release (before anything is built with it)."""
+    if int(root_seed) in {int(s) for s in release_params()["public_seeds"]}:
+        msg = describe("refusing to release with a public seed", field="--seed-file",
+                       expected="a secret root seed", found="a seed listed in manifests/release/release.json",
+                       fix="pass --seed-file with your secret seed (or set EVOWORLD_SEED_FILE)")
+        raise UsageError(msg)
 
 
 def read_scene_tables(sb: SceneBuild) -> dict[str, dict[tuple[str, str], pa.Table]]:
@@ -144,50 +212,237 @@ def _permuted(table: pa.Table, key: str, root_seed: int, *keys: str) -> pa.Table
     return table.take(pa.array(order, pa.int64()))
 
 
-def write_shards(public_dir: Path, private_dir: Path, builds: Sequence[SceneBuild], excluded: set[str], *,
-                 root_seed: int, config_hash: str, version: str) -> dict[str, dict[str, int]]:
-    """Merge the scenes' shards per (config, split), drop excluded episodes, write both trees.
+@dataclass(frozen=True)
+class Chunk:
+    """Where one scene's rows of one (config, split) went: a row group of a written shard."""
 
-    Returns ``{config: {split: rows}}`` of the public episode configs and the history.
+    tree: str  # "public" | "private"
+    config: str
+    split: str
+    rel: str  # shard path relative to its tree's root folder
+    row_group: int
+    first_row: int  # row number of the chunk's first row in the shard
+    rows: int
+
+
+class ShardStream:
+    """Writes one (config, split) as ``<split>-NNNNN-of-NNNNN.parquet`` shards, streaming.
+
+    ``total`` rows are announced up front (they fix the shard count in the names); tables
+    are appended one scene at a time and cut at ``max_shard_rows``, each piece becoming one
+    row group. Metadata and settings are those of :func:`parquet_io.write_table`; every
+    shard is written to a temp file and renamed when complete.
     """
-    merged: dict[str, dict[tuple[str, str], list[pa.Table]]] = {"public": {}, "private": {}}
-    for sb in builds:
-        for tree, tables in read_scene_tables(sb).items():
-            for key, t in tables.items():
-                merged[tree].setdefault(key, []).append(t)
+
+    def __init__(self, root: Path, config_name: str, split: str, total: int, *, schema: str, tree: str,
+                 config_hash: str, version: str) -> None:
+        self.root, self.config_name, self.split, self.schema, self.tree = Path(root), config_name, split, schema, tree
+        self.rows = int(release_params()["max_shard_rows"])
+        self.n = max(1, -(-int(total) // self.rows))
+        self.total = int(total)
+        meta = {"tree": tree, "config_hash": config_hash, "code_version": __version__, **_meta(version)}
+        self._meta = meta
+        self._arrow: pa.Schema | None = None
+        self._i, self._in_shard, self._groups, self._written = 0, 0, 0, 0
+        self._writer: Any = None
+        self._ctx: Any = None
+        self.chunks: list[Chunk] = []
+        self.paths: list[Path] = []
+
+    def _rel(self, i: int) -> str:
+        return f"data/{self.config_name}/{shard_name(self.split, i, self.n)}"
+
+    def _open(self) -> None:
+        import pyarrow.parquet as pq
+
+        path = self.root / self._rel(self._i)
+        self._ctx = parquet_io.atomic_path(path)
+        tmp = self._ctx.__enter__()
+        self._writer = pq.ParquetWriter(tmp, self._arrow, **parquet_io._PARQUET_OPTS)
+        self.paths.append(path)
+        self._in_shard, self._groups = 0, 0
+
+    def _close(self) -> None:
+        if self._writer is not None:
+            self._writer.close()
+            self._ctx.__exit__(None, None, None)
+            self._writer, self._ctx = None, None
+            self._i += 1
+
+    def write(self, table: pa.Table) -> None:
+        """Append ``table`` (conformed to the schema, visibility checked for the tree)."""
+        if table.num_rows == 0:
+            return
+        where = str(self.root / self._rel(self._i))
+        parquet_io.check_visibility(table, self.schema, self.tree, where=where)
+        full = schemas.arrow_schema(self.schema)
+        expected = pa.schema([full.field(c) for c in full.names if c in table.column_names])
+        try:
+            table = table.select(expected.names).cast(expected, safe=True)
+        except (pa.ArrowInvalid, pa.ArrowTypeError) as exc:
+            raise SchemaError(f"{where}: table does not fit schema '{self.schema}': {exc}") from exc
+        if self._arrow is None:
+            self._arrow = expected.with_metadata(schemas.stamp(self.schema, self._meta))
+        elif expected.names != self._arrow.names:
+            raise SchemaError(f"{where}: columns {expected.names} differ from the shard's {self._arrow.names}")
+        table = table.replace_schema_metadata(self._arrow.metadata)
+        if self._written + table.num_rows > self.total:
+            raise SchemaError(f"{where}: more rows than the {self.total} announced for {self.config_name}/{self.split}")
+        offset = 0
+        while offset < table.num_rows:
+            if self._writer is None:
+                self._open()
+            take = min(self.rows - self._in_shard, table.num_rows - offset)
+            self._writer.write_table(table.slice(offset, take), row_group_size=take)
+            self.chunks.append(Chunk(self.tree, self.config_name, self.split, self._rel(self._i), self._groups,
+                                     self._in_shard, take))
+            self._groups += 1
+            self._in_shard += take
+            self._written += take
+            offset += take
+            if self._in_shard == self.rows:
+                self._close()
+
+    def close(self) -> list[Path]:
+        if self._written != self.total:
+            raise SchemaError(f"{self.config_name}/{self.split}: {self._written} rows written, {self.total} announced")
+        self._close()
+        return self.paths
+
+    def abort(self) -> None:
+        if self._writer is not None:
+            self._writer.close()
+            self._ctx.__exit__(SchemaError, SchemaError("aborted"), None)  # removes the temp file
+            self._writer, self._ctx = None, None
+
+
+def _scene_files(sb: SceneBuild, tree: str) -> dict[tuple[str, str], list[Path]]:
+    """``{(family, split): [part files]}`` of a built scene's tree (history included)."""
+    out: dict[tuple[str, str], list[Path]] = {}
+    for path in sorted((sb.folder / tree).rglob("*.parquet")):
+        out.setdefault((path.parent.name, path.parent.parent.name), []).append(path)
+    return out
+
+
+def _read_parts(paths: Sequence[Path], schema: str, columns: Sequence[str] | None = None) -> pa.Table:
+    import pyarrow.parquet as pq
+
+    if columns is not None:
+        for p in paths:
+            parquet_io.file_stamp(p)  # schema stamp checked without reading the data
+        return pa.concat_tables([pq.read_table(p, columns=list(columns)) for p in paths])
+    return pa.concat_tables([parquet_io.read_table(p, schema=schema) for p in paths])
+
+
+def _kept(table: pa.Table, excluded: pa.Array) -> pa.Table:
+    return table.filter(pc.invert(pc.is_in(table["episode_id"], value_set=excluded)))
+
+
+def _scene_plan(sb: SceneBuild, excluded: set[str]) -> dict[tuple[str, str], int]:
+    """Rows one scene contributes per (config, split) after exclusions (history included)."""
     ex = pa.array(sorted(excluded), pa.string())
-    sizes: dict[str, dict[str, int]] = {}
-    kept_evidence: dict[str, set[str]] = {}
-    for (fam, split), parts in sorted(merged["public"].items()):
+    counts: dict[tuple[str, str], int] = {}
+    for (fam, split), paths in sorted(_scene_files(sb, "public").items()):
         if fam == HISTORY:
             continue
-        pub = pa.concat_tables(parts)
-        pub = pub.filter(pc.invert(pc.is_in(pub["episode_id"], value_set=ex)))
-        priv = pa.concat_tables(merged["private"].get((fam, split), []) or [schemas.empty_table("episode_private")])
-        priv = priv.filter(pc.is_in(priv["episode_id"], value_set=pub["episode_id"]))
-        if pub.num_rows == 0:
+        n = _kept(_read_parts(paths, "episode_public", ["episode_id"]), ex).num_rows
+        if n:
+            counts[(fam, split)] = n
+    for split, keep in _scene_evidence(sb, ex).items():
+        paths = _scene_files(sb, "public").get((HISTORY, split), [])
+        if paths:
+            ids = _read_parts(paths, "observation", ["evidence_id"])["evidence_id"]
+            n = int(pc.sum(pc.is_in(ids, value_set=keep)).as_py() or 0)
+            if n:
+                counts[(HISTORY, split)] = n
+    return counts
+
+
+def _scene_evidence(sb: SceneBuild, ex: pa.Array) -> dict[str, pa.Array]:
+    """Evidence ids referenced by the scene's kept episodes, per split."""
+    by_split: dict[str, list[pa.Array]] = {}
+    for (fam, split), paths in sorted(_scene_files(sb, "public").items()):
+        if fam == HISTORY:
             continue
-        kept_evidence.setdefault(split, set()).update(pc.list_flatten(pub["history_evidence_ids"]).to_pylist())
-        pub = null_analysis_labels(_permuted(pub, "episode_id", root_seed, fam, split), "episode_public", split)
-        _write_config(public_dir, fam, split, pub, schema="episode_public", tree="public",
-                      config_hash=config_hash, version=version)
-        priv = priv.sort_by([("episode_id", "ascending")])
-        _write_config(private_dir, fam, split, priv, schema="episode_private", tree="private",
-                      config_hash=config_hash, version=version)
-        sizes.setdefault(fam, {})[split] = pub.num_rows
-    for (fam, split), parts in sorted(merged["public"].items()):
-        if fam != HISTORY:
-            continue
-        hist = pa.concat_tables(parts)
-        keep = pa.array(sorted(kept_evidence.get(split, set())), pa.string())
+        t = _kept(_read_parts(paths, "episode_public", ["episode_id", "history_evidence_ids"]), ex)
+        by_split.setdefault(split, []).append(pc.list_flatten(t["history_evidence_ids"]))
+    return {s: pc.unique(pa.concat_arrays([a.combine_chunks() if isinstance(a, pa.ChunkedArray) else a
+                                            for a in arrs])) for s, arrs in by_split.items()}
+
+
+@dataclass
+class ShardLayout:
+    """What :func:`write_shards` wrote: rows per config and split, and where each scene's
+    rows are (``chunks[scene_id]``), so a scene's slice of the release can be read back."""
+
+    sizes: dict[str, dict[str, int]]
+    chunks: dict[str, list[Chunk]]
+
+
+def write_shards(public_dir: Path, private_dir: Path, builds: Sequence[SceneBuild], excluded: set[str], *,
+                 root_seed: int, config_hash: str, version: str) -> ShardLayout:
+    """Merge the scenes' shards per (config, split), drop excluded episodes, write both trees.
+
+    Streaming: one (config, split) at a time, one scene at a time (scenes in sorted id
+    order), so memory holds one scene's rows of one config, never the release. Public rows
+    of a scene are in a secret permutation keyed by (root seed, config, split, scene);
+    private rows are sorted by episode id. A first pass counts each scene's kept rows (ids
+    only), which fixes the shard names (``-of-NNNNN``) before anything is written.
+    """
+    scenes = sorted(builds, key=lambda b: b.scene_id)
+    ex = pa.array(sorted(excluded), pa.string())
+    plans = {sb.scene_id: _scene_plan(sb, excluded) for sb in scenes}
+    keys = sorted({k for p in plans.values() for k in p}, key=lambda k: (k[0] == HISTORY, k))
+    sizes: dict[str, dict[str, int]] = {}
+    chunks: dict[str, list[Chunk]] = {sb.scene_id: [] for sb in scenes}
+    for fam, split in keys:
+        total = sum(p.get((fam, split), 0) for p in plans.values())
+        if fam == HISTORY:
+            streams = [ShardStream(public_dir, HISTORY, split, total, schema="observation", tree="public",
+                                   config_hash=config_hash, version=version)]
+        else:
+            streams = [ShardStream(public_dir, fam, split, total, schema="episode_public", tree="public",
+                                   config_hash=config_hash, version=version),
+                       ShardStream(private_dir, fam, split, total, schema="episode_private", tree="private",
+                                   config_hash=config_hash, version=version)]
+        try:
+            for sb in scenes:
+                if not plans[sb.scene_id].get((fam, split)):
+                    continue
+                before = [len(s.chunks) for s in streams]
+                for stream, table in zip(streams, _scene_rows(sb, fam, split, ex, root_seed), strict=True):
+                    stream.write(table)
+                for stream, b in zip(streams, before, strict=True):
+                    chunks[sb.scene_id].extend(stream.chunks[b:])
+            for stream in streams:
+                stream.close()
+        except BaseException:
+            for stream in streams:
+                stream.abort()
+            raise
+        sizes.setdefault(fam, {})[split] = total
+    return ShardLayout(sizes, chunks)
+
+
+def _scene_rows(sb: SceneBuild, fam: str, split: str, ex: pa.Array, root_seed: int) -> list[pa.Table]:
+    """One scene's release rows of (config, split): [public, private] or [history]."""
+    files = _scene_files(sb, "public")
+    if fam == HISTORY:
+        keep = _scene_evidence(sb, ex)[split]
+        hist = _read_parts(files[(HISTORY, split)], "observation")
         hist = hist.filter(pc.is_in(hist["evidence_id"], value_set=keep))
-        if hist.num_rows == 0:
-            continue
-        hist = _permuted(hist, "evidence_id", root_seed, HISTORY, split)
-        _write_config(public_dir, HISTORY, split, hist, schema="observation", tree="public",
-                      config_hash=config_hash, version=version)
-        sizes.setdefault(HISTORY, {})[split] = hist.num_rows
-    return sizes
+        return [_permuted(hist, "evidence_id", root_seed, HISTORY, split, sb.scene_id)]
+    pub = _kept(_read_parts(files[(fam, split)], "episode_public"), ex)
+    priv_paths = _scene_files(sb, "private").get((fam, split), [])
+    priv = _read_parts(priv_paths, "episode_private") if priv_paths else schemas.empty_table("episode_private")
+    priv = priv.filter(pc.is_in(priv["episode_id"], value_set=pub["episode_id"]))
+    if priv.num_rows != pub.num_rows:
+        msg = describe("public and private rows of a scene do not match", file=sb.folder, field=f"{fam}/{split}",
+                       expected=f"{pub.num_rows} private rows (one per public episode)", found=priv.num_rows)
+        raise SchemaError(msg)
+    pub = null_analysis_labels(_permuted(pub, "episode_id", root_seed, fam, split, sb.scene_id), "episode_public",
+                               split)
+    return [pub, priv.sort_by([("episode_id", "ascending")])]
 
 
 def copy_scene_products(private_dir: Path, sb: SceneBuild) -> None:
@@ -287,7 +542,12 @@ PAPER_CITATION = ("Beyond the Remembered World: Predictive 4D Belief for Persist
 
 
 def dataset_card(version: str, sizes: dict[str, dict[str, int]], sources: dict[str, dict[str, Any]],
-                 audit: dict[str, Any], scenes: Sequence[str], file_bytes: dict[str, int]) -> str:
+                 audit: dict[str, Any], scenes: Sequence[str], file_bytes: dict[str, int],
+                 solvability: dict[str, Any] | None = None) -> str:
+    """The README.md dataset card. ``solvability``: a report of
+    :func:`evoworld_build.solvability.validate` (aggregates only), adding the section
+    "Solvability and baselines" (oracle gate, reference agent's share solved, paired-world
+    SR, SR per protocol, prediction scores)."""
     p = release_params()
     configs = []
     for cfg in sorted(sizes):
@@ -333,6 +593,10 @@ def dataset_card(version: str, sizes: dict[str, dict[str, int]], sources: dict[s
     for c in audit.get("checks", []):
         lines.append(f"| {c['family']} | {c['check']} | {c['blocking']} | {c['episodes_checked']} | "
                      f"{c['episodes_failed'] + c['release_rows_failed']} |")
+    if solvability is not None:
+        from .solvability import card_section
+
+        lines += ["", *card_section(solvability)]
     lines += ["", "## Versioning", "", "Semantic versions: **patch** = the same records (documentation or "
               "metadata only); **minor** = new fields or configs, existing records unchanged; **major** = "
               "records or split membership changed.", "", "## Licence", "",
@@ -502,91 +766,274 @@ class ReleaseResult:
     sizes: dict[str, dict[str, int]]
     excluded: dict[str, str]
     audit_passed: bool
+    failed_scenes: dict[str, str] = field(default_factory=dict)
+
+
+def _merge_summaries(into: dict[str, dict[str, Any]], rows: Sequence[dict[str, Any]]) -> None:
+    """Add per-check summaries (``CheckSummary.to_dict()``) of one part into ``into``."""
+    for r in rows:
+        cur = into.get(r["check"])
+        if cur is None:
+            into[r["check"]] = {**r}
+            continue
+        for k in ("episodes_checked", "episodes_failed", "release_rows_failed"):
+            cur[k] += int(r[k])
+        cur["seconds"] = round(cur["seconds"] + r["seconds"], 3)
+        cur["first_failure"] = cur["first_failure"] or r["first_failure"]
+        cur["passed"] = cur["episodes_failed"] == 0 and cur["release_rows_failed"] == 0
+
+
+def _with_rows(table: pa.Table, rel: str, first_row: int) -> pa.Table:
+    n = table.num_rows
+    return table.append_column("_file", pa.array([rel] * n, pa.string())).append_column(
+        "_row", pa.array(np.arange(first_row, first_row + n), pa.int64()))
+
+
+def _scene_slice(public_dir: Path, private_dir: Path, chunks: Sequence[Chunk]) -> dict[str, pa.Table | None]:
+    """One scene's rows of the written release, read back by row group (with ``_file``/``_row``)."""
+    import pyarrow.parquet as pq
+
+    parts: dict[str, list[pa.Table]] = {"public": [], "history": [], "private": []}
+    for c in chunks:
+        root = public_dir if c.tree == "public" else private_dir
+        t = pq.ParquetFile(root / c.rel).read_row_group(c.row_group)
+        if c.tree == "private":
+            parts["private"].append(t)
+        else:
+            parts["history" if c.config == HISTORY else "public"].append(_with_rows(t, c.rel, c.first_row))
+    return {k: pa.concat_tables(v, promote_options="permissive") if v else None for k, v in parts.items()}
+
+
+def _empty_public(schema: str) -> pa.Table:
+    t = schemas.empty_table(schema)
+    t = t.select(schemas.columns_with(schema, "public"))
+    return _with_rows(t, "", 0)
+
+
+def _projected_inputs(public_dir: Path, private_dir: Path, layout: ShardLayout, root_seed: int, files: list,
+                      pub_cols: Sequence[str], priv_cols: Sequence[str]) -> Any:
+    """Audit inputs holding every episode of the release, but only ``pub_cols`` (plus
+    ``_file``/``_row``) and ``priv_cols``: memory is a few columns per episode."""
+    import pyarrow.parquet as pq
+
+    from audits import inputs as ai
+
+    pubs, privs = [], []
+    for c in sorted({c for cs in layout.chunks.values() for c in cs}, key=lambda c: (c.tree, c.rel, c.row_group)):
+        if c.config == HISTORY:
+            continue
+        if c.tree == "public":
+            t = pq.ParquetFile(public_dir / c.rel).read_row_group(c.row_group, columns=list(pub_cols))
+            pubs.append(_with_rows(t, c.rel, c.first_row))
+        else:
+            privs.append(pq.ParquetFile(private_dir / c.rel).read_row_group(c.row_group, columns=list(priv_cols)))
+    scenes = {sid: ai.SceneData(sid, private_dir / "scenes" / sid / "index", private_dir / "scenes" / sid / "worlds",
+                                private_dir / "scenes" / sid / "patrol") for sid in sorted(layout.chunks)}
+    return ai.AuditInputs(root=public_dir, layout="release", root_seed=root_seed, public=pa.concat_tables(pubs),
+                          private=pa.concat_tables(privs), history=_empty_public("observation"),
+                          files=[f for f in files if f.kind == "episodes"], scenes=scenes, release_manifest=None,
+                          private_root=private_dir)
+
+
+def audit_release(public_dir: Path, private_dir: Path, layout: ShardLayout, root_seed: int,
+                  out_dir: Path) -> tuple[bool, dict[str, dict[str, Any]]]:
+    """Audit the written release: file checks once, row checks one scene slice at a time,
+    :data:`RELEASE_WIDE_CHECKS` once over a few columns of every episode.
+
+    Only these run here (the rest ran per scene before the merge). Each scene's rows are
+    read back from the shards by row group, so memory holds one scene (plus, for the wide
+    checks, a few columns per episode). Rows stream into ``out_dir/audit_manifest.parquet``;
+    returns (passed, per-check summary).
+    """
+    import pyarrow.parquet as pq
+
+    from audits import inputs as ai
+    from audits import runner
+
+    files = []
+    for path in sorted(p for p in public_dir.rglob("*") if p.is_file() and not p.name.endswith(".tmp")):
+        rel = path.relative_to(public_dir).as_posix()
+        m = ai.RELEASE_SHARD.match(path.name) if rel.startswith("data/") else None
+        if m is None:
+            files.append(ai.PublicFile(path, rel, "other", None, None))
+        else:
+            cfg = path.parent.name
+            files.append(ai.PublicFile(path, rel, "history" if cfg == HISTORY else "episodes", m["split"], cfg))
+    summary: dict[str, dict[str, Any]] = {}
+    out_dir.mkdir(parents=True, exist_ok=True)
+    arrow = schemas.arrow_schema("audit_result")
+    arrow = arrow.with_metadata(schemas.stamp("audit_result", {"tree": "analysis", "config_hash": "",
+                                                               "code_version": __version__}))
+    with parquet_io.atomic_path(out_dir / "audit_manifest.parquet") as tmp:
+        writer = pq.ParquetWriter(tmp, arrow, **parquet_io._PARQUET_OPTS)
+        try:
+            def part(inp: Any, names: Sequence[str]) -> None:
+                rep = runner.run(inp, list(names))
+                if rep.rows:
+                    writer.write_table(rep.table().select(arrow.names).cast(arrow).replace_schema_metadata(
+                        arrow.metadata))
+                _merge_summaries(summary, [s.to_dict() for s in rep.summary])
+
+            empty = {"public": _empty_public("episode_public"), "history": _empty_public("observation"),
+                     "private": schemas.empty_table("episode_private")}
+            part(ai.AuditInputs(root=public_dir, layout="release", root_seed=root_seed, public=empty["public"],
+                                private=empty["private"], history=empty["history"], files=files, scenes={},
+                                release_manifest=None, private_root=private_dir), RELEASE_FILE_CHECKS)
+            for sid in sorted(layout.chunks):
+                sl = _scene_slice(public_dir, private_dir, layout.chunks[sid])
+                if sl["public"] is None:
+                    continue
+                rels = {c.rel for c in layout.chunks[sid] if c.tree == "public"}
+                sdir = private_dir / "scenes" / sid
+                scene = ai.SceneData(sid, sdir / "index", sdir / "worlds", sdir / "patrol")
+                inp = ai.AuditInputs(
+                    root=public_dir, layout="release", root_seed=root_seed, public=sl["public"],
+                    private=sl["private"] if sl["private"] is not None else empty["private"],
+                    history=sl["history"] if sl["history"] is not None else empty["history"],
+                    files=[f for f in files if f.rel in rels], scenes={sid: scene}, release_manifest=None,
+                    private_root=private_dir)
+                part(inp, RELEASE_ROW_CHECKS)
+            for name, (pub_cols, priv_cols) in RELEASE_WIDE_CHECKS.items():
+                part(_projected_inputs(public_dir, private_dir, layout, root_seed, files, pub_cols, priv_cols), [name])
+        finally:
+            writer.close()
+    passed = all(v["passed"] or not v["blocking"] for v in summary.values())
+    return passed, summary
+
+
+PARTIAL_DONE = "_release_written.json"
+
+
+def _partial_dir(out: Path, public_dir: Path) -> Path:
+    return Path(out) / f".{public_dir.name}.partial"
+
+
+def _finish(partial: Path, public_dir: Path, private_dir: Path) -> ReleaseResult:
+    """Move a completely written release into place (also after a kill between the moves)."""
+    doc = json.loads((partial / PARTIAL_DONE).read_text(encoding="utf-8"))
+    for d in (private_dir, public_dir):
+        src = partial / d.name
+        if src.exists():
+            if d.exists():
+                msg = describe("release folder exists", file=d, fix="choose a new version or remove the folder")
+                raise UsageError(msg)
+            src.rename(d)
+    shutil.rmtree(partial, ignore_errors=True)
+    return ReleaseResult(public_dir, private_dir, doc["sizes"], doc["excluded"], doc["audit_passed"],
+                         doc["failed_scenes"])
 
 
 def make_release(version: str, out: Path, builds: Sequence[SceneBuild], *, root_seed: int,
-                 echo: Callable[[str], None] = lambda s: None) -> ReleaseResult:
-    """Audit the built scenes, exclude failed pair groups, write and re-audit the release."""
-    from audits import inputs as audit_inputs
-    from audits import runner
+                 echo: Callable[[str], None] = lambda s: None, failed_scenes: dict[str, str] | None = None,
+                 on_step: Callable[[str], None] = lambda s: None) -> ReleaseResult:
+    """Audit the built scenes (unless their workers did), exclude failed pair groups, write
+    the release into a partial folder, audit it once more at the release level, and move it
+    into place. ``failed_scenes`` (scene -> reason) are scenes that could not be built:
+    they are left out and listed in ``audit/audit_summary.json``.
 
+    Resumable: the release is written under ``<out>/.<name>.partial/`` and renamed only
+    when complete, so a killed run leaves no release folder; the next run rewrites the
+    partial folder (same bytes) or, when it was complete, just finishes the move.
+    """
     check_version(version)
-    if int(root_seed) in {int(s) for s in release_params()["public_seeds"]}:
-        msg = describe("refusing to release with a public seed", field="--seed-file",
-                       expected="a secret root seed", found="a seed listed in manifests/release/release.json",
-                       fix="pass --seed-file with your secret seed (or set EVOWORLD_SEED_FILE)")
-        raise UsageError(msg)
+    check_release_seed(root_seed)
+    failed_scenes = dict(sorted((failed_scenes or {}).items()))
     public_dir, private_dir = folder_names(out, version)
+    partial = _partial_dir(out, public_dir)
+    if (partial / PARTIAL_DONE).is_file():
+        return _finish(partial, public_dir, private_dir)
     for d in (public_dir, private_dir):
         if d.exists():
             msg = describe("release folder exists", file=d, fix="choose a new version or remove the folder")
             raise UsageError(msg)
-    # 1) Audit every built scene; episodes failing a blocking per-episode check go, with their pair group.
+    if not builds:
+        msg = describe("no scene was built; nothing to release", field="scenes",
+                       found=f"{len(failed_scenes)} failed: " + "; ".join(f"{k}: {v}" for k, v in failed_scenes.items())[:800])
+        raise AuditError(msg)
+    builds = sorted(builds, key=lambda b: b.scene_id)
+    # 1) Every scene audited once (by its worker, or here); failed pair groups are excluded.
     excluded: dict[str, str] = {}
-    pre_reports = []
+    audits: dict[str, SceneAudit] = {}
     for sb in builds:
-        rep = runner.run(audit_inputs.load_build(sb.folder, root_seed))
-        pre_reports.append(rep)
-        fails = rep.failed_episodes()
-        release_level = [s for s in rep.blocking_failures if s.release_rows_failed]
-        if release_level:
-            names = ", ".join(f"{s.check} ({s.first_failure})" for s in release_level[:3])
-            msg = f"scene {sb.scene_id}: blocking release-level audit failures, nothing released: {names}"
-            raise LeakageError(msg)
-        pub = audit_inputs.load_build(sb.folder, root_seed).public
-        group_of = dict(zip(pub["episode_id"].to_pylist(), pub["pair_group_id"].to_pylist(), strict=True))
-        bad_groups = {group_of[e]: checks[0] for e, checks in fails.items()}
-        for e, g in group_of.items():
-            if g in bad_groups:
-                excluded[e] = bad_groups[g]
-        runner.record_exclusions(rep, excluded)
-        echo(f"  {sb.scene_id}: {len(fails)} episodes failed blocking checks; {len(excluded)} excluded "
-             f"with their pair groups")
-    n_total = sum(audit_inputs.load_build(sb.folder, root_seed).public.num_rows for sb in builds)
+        audits[sb.scene_id] = sb.audit if sb.audit is not None else audit_scene(sb, root_seed)
+        excluded.update(audits[sb.scene_id].excluded)
+        echo(f"  {sb.scene_id}: {len(audits[sb.scene_id].excluded)} episodes excluded with their pair groups")
+    on_step("scene audits")
+    n_total = sum(a.episodes for a in audits.values())
     if n_total and len(excluded) >= n_total:
-        msg = (f"every one of the {n_total} episodes failed a blocking audit; nothing to release. First failures: "
-               + "; ".join(f"{s.check}: {s.first_failure}" for r in pre_reports for s in r.blocking_failures)[:800])
+        firsts = [f"{r['check']}: {r['first_failure']}" for a in audits.values() for r in a.summary
+                  if r["blocking"] and not r["passed"]]
+        msg = f"every one of the {n_total} episodes failed a blocking audit; nothing to release. First failures: " + \
+            "; ".join(firsts)[:800]
         raise AuditError(msg)
     chash = hashlib.sha256("".join(sorted(b.config_hash for b in builds)).encode()).hexdigest()
-    # 2) Write public shards and the private bundle.
-    sizes = write_shards(public_dir, private_dir, builds, set(excluded), root_seed=root_seed, config_hash=chash,
-                         version=version)
+    # 2) Write public shards and the private bundle (streaming, one scene at a time).
+    shutil.rmtree(partial, ignore_errors=True)  # a killed earlier run's partial output
+    wpub, wpriv = partial / public_dir.name, partial / private_dir.name
+    layout = write_shards(wpub, wpriv, builds, set(excluded), root_seed=root_seed, config_hash=chash,
+                          version=version)
+    sizes = layout.sizes
+    on_step("shards")
     for sb in builds:
-        copy_scene_products(private_dir, sb)
-    sources = write_sources(public_dir, builds)
-    _json_with_canary(public_dir / "assumptions.json", authored_assumptions())
-    change_density_figure(public_dir / "figures" / "change_density.png", builds)
-    # 3) Re-audit the written release (public folder + private bundle).
-    final = runner.run(audit_inputs.load_release(public_dir, private_dir, root_seed),
-                       [c.name for c in runner.ALL_CHECKS])  # canary is checked by `release verify`
-    runner.write_manifest(final, private_dir / "audit")
-    for i, rep in enumerate(pre_reports):
-        runner.write_manifest(rep, private_dir / "audit" / f"pre_release_{builds[i].scene_id}")
+        copy_scene_products(wpriv, sb)
+        a = audits[sb.scene_id]
+        dst = wpriv / "audit" / f"pre_release_{sb.scene_id}"
+        if a.manifest_dir is not None and Path(a.manifest_dir).is_dir():
+            shutil.copytree(a.manifest_dir, dst, dirs_exist_ok=True)
+    sources = write_sources(wpub, builds)
+    _json_with_canary(wpub / "assumptions.json", authored_assumptions())
+    change_density_figure(wpub / "figures" / "change_density.png", builds)
+    on_step("scene products")
+    # 3) Audit the written release: release-level checks only (scene-level ones ran in step 1).
+    passed, final = audit_release(wpub, wpriv, layout, root_seed, wpriv / "audit")
+    # Scene-level checks are reported as run (before exclusions: their failed episodes
+    # are the excluded ones); the release passes when its release-level checks pass.
+    scene_level: dict[str, dict[str, Any]] = {}
+    for sb in builds:
+        _merge_summaries(scene_level, [r for r in audits[sb.scene_id].summary if r["check"] not in final])
+    merged = {**{k: {**v, "audited": "per scene, before exclusions"} for k, v in scene_level.items()},
+              **{k: {**v, "audited": "written release"} for k, v in final.items()}}
+    order = {c: i for i, c in enumerate(_check_order())}
+    checks = sorted(merged.values(), key=lambda c: (order.get(c["check"], len(order)), c["check"]))
+    parquet_io.atomic_write_json(wpriv / "audit" / "audit_summary.json",
+                                 {"layout": "release", "passed": passed, "checks": checks})
+    on_step("release audit")
     by_check: dict[str, int] = {}
     for reason in excluded.values():
         by_check[reason] = by_check.get(reason, 0) + 1
-    # Public summary: counts only. Failure details name private values (answers, world ids)
-    # and stay in the private bundle's audit manifest.
-    checks = [{k: v for k, v in c.items() if k != "first_failure"} for c in final.summary_doc()["checks"]]
-    audit_doc = {"passed": final.passed, "layout": "release", "episodes": final.summary_doc()["episodes"],
-                 "checks": checks, "excluded_episodes": len(excluded),
-                 "excluded_by_check": dict(sorted(by_check.items()))}
-    _json_with_canary(public_dir / "audit" / "audit_summary.json", audit_doc)
-    if not final.passed:
-        names = ", ".join(s.check for s in final.blocking_failures)
-        msg = f"the written release fails blocking audits ({names}); see {private_dir / 'audit'}"
+    # Public summary: counts only (no timings: the release is byte-identical across runs).
+    # Failure details name private values (answers, world ids) and stay in the private bundle.
+    public_checks = [{k: v for k, v in c.items() if k not in ("first_failure", "seconds")} for c in checks]
+    audit_doc = {"passed": passed, "layout": "release", "episodes": n_total - len(excluded),
+                 "checks": public_checks, "excluded_episodes": len(excluded),
+                 "excluded_by_check": dict(sorted(by_check.items())),
+                 "scenes": [b.scene_id for b in builds], "failed_scenes": failed_scenes}
+    _json_with_canary(wpub / "audit" / "audit_summary.json", audit_doc)
+    if not passed:
+        names = ", ".join(c["check"] for c in checks if c["blocking"] and not c["passed"])
+        msg = f"the written release fails blocking audits ({names}); see {wpriv / 'audit'}"
         raise AuditError(msg)
     # 4) Card, Croissant, manifest, checksums (last: they describe every other file).
-    file_bytes = {f["path"]: f["bytes"] for f in write_checksums(public_dir)}
-    parquet_io.atomic_write_text(public_dir / "README.md",
+    file_bytes = {f["path"]: f["bytes"] for f in write_checksums(wpub)}
+    parquet_io.atomic_write_text(wpub / "README.md",
                                  dataset_card(version, sizes, sources, audit_doc, [b.scene_id for b in builds],
                                               file_bytes))
-    cr_path = public_dir / "croissant.json"
-    parquet_io.atomic_write_json(cr_path, {k: v for k, v in croissant(public_dir, version, sizes).items()
+    cr_path = wpub / "croissant.json"
+    parquet_io.atomic_write_json(cr_path, {k: v for k, v in croissant(wpub, version, sizes).items()
                                            if v is not None})
     validate_croissant(cr_path)
-    write_release_manifest(public_dir, version, root_seed=root_seed, config_hash=chash)
-    return ReleaseResult(public_dir, private_dir, sizes, excluded, final.passed)
+    write_release_manifest(wpub, version, root_seed=root_seed, config_hash=chash)
+    parquet_io.atomic_write_json(partial / PARTIAL_DONE, {
+        "sizes": sizes, "excluded": dict(sorted(excluded.items())), "audit_passed": passed,
+        "failed_scenes": failed_scenes})
+    on_step("card and checksums")
+    return _finish(partial, public_dir, private_dir)
+
+
+def _check_order() -> list[str]:
+    from audits import runner
+
+    return [c.name for c in runner.ALL_CHECKS]
 
 
 MANIFEST = "release_manifest.json"
