@@ -34,7 +34,8 @@ $(STAMP): pyproject.toml
 test: setup ## Run the test suite (fast tests; `make test-slow` for the heavy ones)
 	$(PY) -m pytest $(PYTEST_ARGS)
 
-test-slow: setup ## Run the heavy tests (`pytest -m slow`)
+test-slow: setup ## Run the heavy tests (`pytest -m slow`; installs the ray extra for the Ray executor test)
+	$(PY) -m pip install --quiet -e '.[test,release,ray]'
 	$(PY) -m pytest -m slow $(PYTEST_ARGS)
 
 lint: setup ## ruff over the library (includes the ban on unseeded numpy.random calls)
