@@ -38,7 +38,7 @@ def quick_build() -> Path:
 
     out = Path(tempfile.mkdtemp(prefix="evoworld-bench-agent-")) / "out"
     scene = catalog.default_scene_id()
-    args = ["build-scene", scene, "--out", str(out), "--cache", str(config.cache_dir()), "--queries-per-day", "2"]
+    args = ["build-scene", scene, "--out", str(out), "--cache", str(config.cache_dir()), "--queries-per-day", "2", "--no-solvability"]
     res = CliRunner().invoke(cli.main, args)
     if res.exit_code != 0:
         raise SystemExit(res.output)

@@ -140,7 +140,7 @@ def main() -> None:
         base = Path(tempfile.mkdtemp(prefix="evoworld-bench-"))
         scene = catalog.default_scene_id()
         r = CliRunner().invoke(cli.main, ["build-scene", scene, "--out", str(base / "out"), "--cache",
-                                          str(base / "cache"), "--queries-per-day", "2"])
+                                          str(base / "cache"), "--queries-per-day", "2", "--no-solvability"])
         assert r.exit_code == 0, r.output
         build = base / "out" / scene
     bench_env(build)

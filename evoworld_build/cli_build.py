@@ -68,9 +68,12 @@ def _known_scene(scene_id: str, scene_root: Path | None) -> None:
 @click.option("--frame-every", type=click.IntRange(min=0), default=0, show_default=True,
               help="Render a depth + instance frame at every N-th patrol view (0: none).")
 @click.option("--frame-size", default="160x120", show_default=True, help="Frame width x height in pixels.")
+@click.option("--solvability/--no-solvability", default=True, show_default=True,
+              help="Run the solvability gate after the build (Oracle Current State on every retained test "
+                   "episode; reference agent and baselines on a paired sample); the build fails if the gate does.")
 def build_scene(scene_id: str | None, out: Path | None, scene_root: Path | None,
                 seed_file: Path | None, cache: Path | None, queries_per_day: int | None,
-                frame_every: int, frame_size: str) -> None:
+                frame_every: int, frame_size: str, solvability: bool) -> None:
     """Build SCENE_ID end to end: every stage, cached, with a build report."""
     if scene_id is None:
         ids = " ".join(e.scene_id for e in catalog.load_catalog())
@@ -112,10 +115,18 @@ def build_scene(scene_id: str | None, out: Path | None, scene_root: Path | None,
         msg = (f"the root seed can be read from public files: {leaks[:5]}. Nothing was released; "
                "report this as a bug (a private value reached the public tree)")
         raise LeakageError(msg)
+    if solvability:
+        from . import solvability as gate
+
+        t0 = time.perf_counter()
+        report["solvability"] = gate.build_report_section(scene_out, root_seed=root_seed, echo=click.echo)
+        report["solvability_seconds"] = round(time.perf_counter() - t0, 3)
     atomic_write_json(scene_out / "build_report.json", report)
     atomic_write_json(scene_out / "build_manifest.json", build_manifest(scene_id, cfg, root_seed, result),
                       schema="build_manifest")
     _echo_report(report, result.records, scene_out)
+    if solvability:
+        gate.require_build_section(report["solvability"])
 
 
 def build_manifest(scene_id: str, cfg: dict, root_seed: int, result) -> dict:
@@ -144,9 +155,23 @@ def _echo_report(report: dict, records: list[StageRecord], scene_out: Path) -> N
     click.echo(f"  query groups: {eps['queries_sampled']} sampled, {eps['groups_kept']} kept; rejected by reason:")
     for reason, n in eps["rejections"].items():
         click.echo(f"    {reason}: {n}")
+    _echo_solvability(report.get("solvability"))
     click.echo(f"outputs in {scene_out} (public/, private/, build_report.json, run_log.json; "
                "build_manifest.json holds the secret seed: keep it private)")
 
+
+
+def _echo_solvability(section: dict | None) -> None:
+    """The gate's verdict and the paired-world SR of each method (build_report.json has the rest)."""
+    if not section:
+        return
+    g = section["gate"]
+    click.echo(f"  solvability gate: {'passed' if g['passed'] else 'FAILED'}: the oracle solved {g['solved']} of "
+               f"{g['episodes']} episodes ({g['scope']})")
+    for row in section.get("paired_worlds", []):
+        sr = " / ".join("-" if row.get(f"{v}_sr_pct") is None else f"{row[f'{v}_sr_pct']:.1f}"
+                        for v in ("static", "routine", "random"))
+        click.echo(f"    {row['label'][:40]:40s} SR static / routine / random: {sr}")
 
 
 def _publish_outputs(outputs: dict[str, Path], scene_out: Path) -> None:

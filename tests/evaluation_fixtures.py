@@ -25,7 +25,7 @@ def built_scene() -> Path:
     atexit.register(shutil.rmtree, base, ignore_errors=True)
     scene = catalog.default_scene_id()
     args = ["build-scene", scene, "--out", str(base / "out"), "--cache", str(shared_stage_cache()),
-            "--queries-per-day", "2"]
+            "--queries-per-day", "2", "--no-solvability"]
     result = CliRunner().invoke(cli.main, args)
     assert result.exit_code == 0, result.output
     return base / "out" / scene

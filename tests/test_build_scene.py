@@ -51,6 +51,20 @@ def test_report_lists_every_stage_and_protocol(built):
     assert "rejected by reason" in first.output and "episodes by protocol and split" in first.output
 
 
+def test_report_carries_the_solvability_gate(built):
+    """The build runs the gate: the oracle solves every retained test episode, the reference
+    agent and Last Seen are scored per world variant, and the run logs stay out of public/."""
+    scene_out, first, _ = built
+    section = json.loads((scene_out / "build_report.json").read_text())["solvability"]
+    gate = section["gate"]
+    assert gate["passed"] and gate["solved"] == gate["episodes"] > 0
+    methods = {row["method"] for row in section["paired_worlds"]}
+    assert {"last_seen", "reference", "oracle_current_state"} <= methods
+    assert (scene_out / "solvability" / "solvability.json").is_file()
+    assert not list((scene_out / "public").rglob("solvability*"))
+    assert "solvability gate: passed" in first.output
+
+
 def test_rerun_is_all_cache_hits(built):
     scene_out, _, second = built
     log = json.loads((scene_out / "run_log.json").read_text())
