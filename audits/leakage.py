@@ -330,6 +330,24 @@ def _targets(j) -> dict[str, np.ndarray]:
     return out
 
 
+def _null_permutations(y: np.ndarray, query: np.ndarray, n_queries: int, n_perm: int,
+                       g: np.random.Generator) -> list[np.ndarray]:
+    """Row permutations that give the chance distribution of a held-out gain.
+
+    A label the members of a query share (mobility: the target's regime) is permuted query
+    by query, so the null keeps its clustering: row-level permutations would break it and
+    understate the fold noise a small build shows (a clean one-query-per-day build reached
+    a gain of 0.10 by chance). Other labels are permuted row by row.
+    """
+    first = np.full(n_queries, -1, dtype=np.int64)
+    first[query[::-1]] = np.arange(len(y))[::-1]  # first row of each query
+    shared = bool(np.all(y == y[first[query]]))
+    if not shared:
+        return [g.permutation(len(y)) for _ in range(n_perm)]
+    # Row r takes the label of the first row of the query its query is mapped to.
+    return [first[g.permutation(n_queries)][query] for _ in range(n_perm)]
+
+
 def answer_correlation(inp: AuditInputs) -> list[dict[str, Any]]:
     if (r := _needs_private(inp, "answer_correlation")) is not None:
         return r
@@ -344,10 +362,14 @@ def answer_correlation(inp: AuditInputs) -> list[dict[str, Any]]:
     n_perm, min_gain, margin = int(_p("adversarial_permutations")), float(_p("adversarial_min_gain")), float(
         _p("adversarial_margin"))
     feat_codes = {name: _codes(x) for name, x in feats.items()}
+    # Held-out accuracy of query-level features moves by ~1/sqrt(queries) by chance, and
+    # dozens of (feature, label) pairs are tried: a small build needs a wider bound.
+    small_sample = float(_p("adversarial_gain_z")) / np.sqrt(max(len(queries), 1))
     split = _fold_split(fold)
     summary, leaks = [], []
+    q_codes, q_index = np.unique(j.query_id.to_numpy(dtype=object), return_inverse=True)
     for tname, y in sorted(targets.items()):
-        perms = [g.permutation(len(y)) for _ in range(n_perm)]
+        perms = _null_permutations(y, q_index, len(q_codes), n_perm, g)
         # y[p] has y's label set, so its codes are yi[p]: code the labels once.
         yi, ny = _codes(y)
         for fname in sorted(feats):
@@ -358,7 +380,7 @@ def answer_correlation(inp: AuditInputs) -> list[dict[str, Any]]:
             xi, nx = feat_codes[fname]
             gain = _gain_from_codes(xi, nx, yi, ny, split)
             null = max(_gain_from_codes(xi, nx, yi[p], ny, split) for p in perms)
-            thr = max(min_gain, null + margin)
+            thr = max(min_gain, null + margin, small_sample)
             ok = gain <= thr
             summary.append(row(FAMILY, "answer_correlation", ok, value=gain, threshold=thr,
                                detail=f"predict {tname} from {fname}: held-out gain {gain:.3f} "

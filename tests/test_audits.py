@@ -220,3 +220,22 @@ def test_review_packet_and_filled_log(built, tmp_path):
     bad.write_text(lines[0] + "\n" + lines[1][:-2] + "maybe,ann,x\n")
     with pytest.raises(AuditError, match="unknown review decision"):
         review.read_review_log(bad)
+
+
+def test_null_permutes_a_query_level_label_query_by_query():
+    """A label every member of a query shares keeps its clustering under the null, so a small
+    build's fold noise is not mistaken for a leak; other labels are permuted row by row."""
+    from audits.leakage import _null_permutations
+    from evoworld_build import seeding
+
+    query = np.repeat(np.arange(40), 3)
+    shared = np.array([f"m{q % 4}" for q in query], dtype=object)
+    g = seeding.rng(5, "null-test")
+    for p in _null_permutations(shared, query, 40, 5, g):
+        permuted = shared[p].reshape(40, 3)
+        assert (permuted == permuted[:, :1]).all()  # still one label per query
+        assert sorted(permuted[:, 0]) == sorted(shared.reshape(40, 3)[:, 0])  # same query labels
+    varying = shared.copy()
+    varying[1::3] = "other"
+    rows = _null_permutations(varying, query, 40, 3, g)
+    assert any(not (varying[p].reshape(40, 3) == varying[p].reshape(40, 3)[:, :1]).all() for p in rows)
