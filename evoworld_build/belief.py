@@ -781,7 +781,8 @@ def public_scene_dirs(build_dir: str | Path, scene_id: str | None = None) -> lis
         found = [p for p in found if p.name == scene_id]
     if not found:
         msg = describe("no scene build with a public tree", file=root, record=scene_id,
-                       expected="OUT/<scene>/public/<split>/<family>/part-*.parquet", found="none")
+                       expected="OUT/<scene>/public/<split>/<family>/part-*.parquet", found="none",
+                       fix="run `evoworld build-scene` first, or check the scene id")
         raise UsageError(msg)
     return found
 

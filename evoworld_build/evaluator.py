@@ -699,7 +699,7 @@ def _float_or(v: Any) -> Any:
 
 def _jsonable(obj: Any) -> Any:
     """JSON-safe copy: numpy scalars to Python, non-finite floats to strings ('inf')."""
-    if isinstance(obj, dict):
+    if isinstance(obj, Mapping):
         return {str(k): _jsonable(v) for k, v in obj.items()}
     if isinstance(obj, list | tuple):
         return [_jsonable(v) for v in obj]

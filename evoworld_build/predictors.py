@@ -39,6 +39,7 @@ from pathlib import Path
 from typing import Any, ClassVar
 
 from . import params as manifest_params
+from .belief import public_scene_dirs
 from .errors import ConfigError, EvaluationError, UsageError, describe
 
 UNKNOWN = "unknown"
@@ -70,23 +71,6 @@ class BaselineParams:
 # ---------------------------------------------------------------------------------------
 
 
-def scene_folders(build_dir: str | Path, scene_id: str | None = None) -> list[Path]:
-    """Scene folders of a build (``OUT`` or ``OUT/<scene>``), restricted to ``scene_id``."""
-    root = Path(build_dir)
-    if not root.is_dir():
-        msg = describe("build folder not found", file=root, fix="pass the build-scene --out folder")
-        raise UsageError(msg)
-    found = [root] if (root / "public").is_dir() else sorted(p for p in root.iterdir() if (p / "public").is_dir())
-    if scene_id is not None:
-        found = [p for p in found if p.name == scene_id]
-    if not found:
-        msg = describe("no scene build with a public tree", file=root, record=scene_id,
-                       expected="OUT/<scene>/public/<split>/<family>/part-*.parquet", found="none",
-                       fix="run `evoworld build-scene` first, or check the scene id")
-        raise UsageError(msg)
-    return found
-
-
 def _parts(folder: Path, schema: str) -> list[dict[str, Any]]:
     from . import parquet_io
 
@@ -116,7 +100,7 @@ def load_public(build_dir: str | Path, split: str, families: Sequence[str] = EPI
     public_cols = set(schemas.columns_with("observation", "public"))
     episodes: list[dict[str, Any]] = []
     history: dict[str, dict[str, Any]] = {}
-    for sd in scene_folders(build_dir, scene_id):
+    for sd in public_scene_dirs(build_dir, scene_id):
         for fam in families:
             episodes.extend(_parts(sd / "public" / split / fam, "episode_public"))
         for r in _parts(sd / "public" / split / "history", "observation"):
@@ -223,7 +207,7 @@ class Predictor:
             raise EvaluationError(msg)
         model = cls(params=params or BaselineParams.from_manifest())
         model.fit_data(data)
-        model.fitted_on = {"split": split, "scenes": [p.name for p in scene_folders(build_dir, scene_id)],
+        model.fitted_on = {"split": split, "scenes": [p.name for p in public_scene_dirs(build_dir, scene_id)],
                            "episodes": len(data.episodes), "history_rows": len(data.history)}
         return model
 

@@ -55,6 +55,7 @@ from .agent_protocol import AgentProcess
 from .config import REPO_ROOT
 from .env import HighLevelEnv, SceneWorld
 from .errors import AuditError, EvaluationError, UsageError, describe
+from .evaluator import _jsonable
 from .metrics import MetricParams, NavOutcome
 from .observation import UNPLACED
 from .queries import TaskParams
@@ -827,16 +828,3 @@ def card_section(report: Mapping[str, Any]) -> list[str]:
 
 def load_report(path: str | Path) -> dict[str, Any]:
     return parquet_io.read_json(Path(path))
-
-
-def _jsonable(obj: Any) -> Any:
-    """JSON-safe copy: numpy scalars to Python, non-finite floats to strings."""
-    if isinstance(obj, Mapping):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.generic):
-        obj = obj.item()
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return "inf" if obj > 0 else ("-inf" if obj < 0 else None)
-    return obj
