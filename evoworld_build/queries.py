@@ -50,6 +50,7 @@ class TaskParams:
     path_budget_factor: float
     path_budget_slack_m: float
     max_inspections: int
+    n1_inspections: int  # N1 inspects the Top-1 destination only (First-Inspection SR)
     agent_speed_m_s: float
     inspection_time_s: float
 
