@@ -2,7 +2,7 @@
 
 The agent ranks the episode's candidate states once, at the start, with one of the
 baseline predictors of :mod:`evoworld_build.predictors` (Uniform, Last Seen, Object
-Frequency, Time Frequency, Markov) and inspects them in that order (ties: the nearer
+Frequency, Time Frequency, Markov, Instance Hotspot, History Role) and inspects them in that order (ties: the nearer
 candidate first, by the camera poses of earlier public observations, then the state id).
 It has no belief update: a candidate inspected without a confirmed sighting is dropped
 (the paper's "<predictor> + Search" baselines). A confident sighting anywhere (an

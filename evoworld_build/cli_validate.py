@@ -14,7 +14,8 @@ import click
 
 @click.command("validate-solvability")
 @click.option("--build", "build", required=True, type=click.Path(exists=True, file_okay=False, path_type=Path),
-              help="Build folder (build-scene --out, or one scene folder in it).")
+              help="Build folder (build-scene --out, or one scene folder in it). With >= 2 scenes in it the "
+                   "prediction table adds leave-one-scene-out columns.")
 @click.option("--split", default="test", show_default=True, type=click.Choice(["train", "val", "test"]),
               help="Split the agents and the prediction table are scored on (baselines are fitted on train).")
 @click.option("--limit", type=click.IntRange(1, None), default=None,
@@ -27,7 +28,7 @@ import click
               help="Splits the oracle gate covers (repeatable; default every split).")
 @click.option("--methods", default=None,
               help="Comma-separated methods to run (default all: uniform, last_seen, object_frequency, "
-                   "time_frequency, markov, reference, reference_<variant>).")
+                   "time_frequency, markov, instance_hotspot, history_role, reference, reference_<variant>).")
 @click.option("--no-reference", is_flag=True, help="Skip the reference agent even when it is available.")
 @click.option("--seed-file", type=click.Path(exists=True, dir_okay=False, path_type=Path), default=None,
               help="Secret root seed of the build (releases); default: the development seed.")

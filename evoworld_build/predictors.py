@@ -9,16 +9,26 @@ Every predictor maps one episode (its public row) and the target's public histor
   spread evenly (the reference agent's prior; a one-hot belief would floor the NLL).
 - **Object Frequency**: P(state | object) from the object's positive sightings in the
   training split, additively smoothed.
-- **Time Frequency**: P(state | object, hour-of-day bin), backed off to Object Frequency.
+- **Time Frequency** (the paper's Time-Conditioned Prior): P(state | object, hour-of-day
+  bin, weekday bin) of the query time, backed off hierarchically (hour x weekday cell ->
+  hour bin -> Object Frequency), so a thin cell stays near its parent.
 - **Markov**: P(next sighting's state | last sighting's state, object) from consecutive
   positive sightings of the training histories, backed off to Object Frequency; applied
   from the episode's last seen state.
+- **Instance Hotspot**: where the target instance spends its time along its own training
+  trajectory (time between consecutive sightings credited to the states), nothing else.
+- **History Role**: a category-level prior over each candidate's role in the episode's own
+  public history (last seen / seen earlier / looked at / never looked at / unknown), the one
+  public state description that means the same in every scene (leave-one-scene-out).
 
 Fitting reads only the **public** tree of the training split (``public/train/history`` and
 the ``history_evidence_ids`` of ``public/train/<family>``): the answers of training episodes
 are private and never used. The three paired worlds are observed separately but their
-public rows are indistinguishable, so the counts pool the worlds, as a researcher holding
-the release would. Consecutive-sighting pairs come from each training episode's own history
+public rows are indistinguishable (``world_id`` is private; household, object and state ids
+are shared by the paired worlds), so the counts pool the worlds, as a researcher holding
+the release would. This is why Time Frequency gains little over Object Frequency on a
+build: the routine world's hour-of-day structure is averaged with the static world (the
+same state at every hour) and the random one. Consecutive-sighting pairs come from each training episode's own history
 (one world each), deduplicated by evidence id, so no pair joins two worlds.
 
 Counts are keyed by (household, object, state): a predictor fitted on one build applies to
@@ -59,11 +69,28 @@ class BaselineParams:
     hour_bin_h: float
     backoff_weight: float
     min_seen_confidence: float
+    #: weekday bin of each day index mod 7 (7 ints)
+    weekday_bins: tuple[int, ...]
+    hotspot_max_gap_h: float
+    #: History Role's elapsed-time bin edges (s since the last positive sighting)
+    role_dt_edges_s: tuple[float, ...]
+
+    def __post_init__(self) -> None:
+        # JSON model files hold lists; keep the frozen values hashable and typed.
+        object.__setattr__(self, "weekday_bins", tuple(int(b) for b in self.weekday_bins))
+        object.__setattr__(self, "role_dt_edges_s", tuple(float(e) for e in self.role_dt_edges_s))
+        if len(self.weekday_bins) != 7:
+            msg = describe("weekday_bins must give a bin for each day of the week", file=f"manifests/{MANIFEST}.json",
+                           field="weekday_bins", expected="7 integers (day index mod 7 -> bin)",
+                           found=list(self.weekday_bins))
+            raise ConfigError(msg)
 
     @classmethod
     def from_manifest(cls) -> BaselineParams:
         vals = manifest_params.values(MANIFEST)
-        return cls(**{k: float(vals[k]) for k in cls.__dataclass_fields__})
+        lists = ("weekday_bins", "role_dt_edges_s")
+        out: dict[str, Any] = {k: float(vals[k]) for k in cls.__dataclass_fields__ if k not in lists}
+        return cls(**{k: tuple(vals[k]) for k in lists}, **out)
 
 
 # ---------------------------------------------------------------------------------------
@@ -95,12 +122,19 @@ class PublicSplit:
 def load_public(build_dir: str | Path, split: str, families: Sequence[str] = EPISODE_FAMILIES, *,
                 scene_id: str | None = None) -> PublicSplit:
     """Public episodes of ``families`` in ``split`` and their history (public columns only)."""
+    return load_public_dirs(public_scene_dirs(build_dir, scene_id), split, families)
+
+
+def load_public_dirs(scene_dirs: Sequence[Path], split: str,
+                     families: Sequence[str] = EPISODE_FAMILIES) -> PublicSplit:
+    """:func:`load_public` of exactly these scene folders (e.g. every scene but a held-out one);
+    only ``<scene>/public/<split>/...`` files are opened."""
     from . import schemas
 
     public_cols = set(schemas.columns_with("observation", "public"))
     episodes: list[dict[str, Any]] = []
     history: dict[str, dict[str, Any]] = {}
-    for sd in public_scene_dirs(build_dir, scene_id):
+    for sd in scene_dirs:
         for fam in families:
             episodes.extend(_parts(sd / "public" / split / fam, "episode_public"))
         for r in _parts(sd / "public" / split / "history", "observation"):
@@ -130,6 +164,16 @@ def hour_bin(t: float, p: BaselineParams) -> int:
     """Hour-of-day bin of a time in seconds since the world's start."""
     n = max(1, int(round(24.0 / p.hour_bin_h)))
     return min(int(((t % DAY_S) / 3600.0) // p.hour_bin_h), n - 1)
+
+
+def weekday_bin(t: float, p: BaselineParams) -> int:
+    """Weekday bin of a time in seconds since the world's start (day index mod 7, public)."""
+    return p.weekday_bins[int(t // DAY_S) % 7]
+
+
+def calendar_cell(t: float, p: BaselineParams) -> str:
+    """Key of the (hour bin, weekday bin) cell of a time: ``"<hour bin>|<weekday bin>"``."""
+    return f"{hour_bin(t, p)}|{weekday_bin(t, p)}"
 
 
 # ---------------------------------------------------------------------------------------
@@ -199,15 +243,22 @@ class Predictor:
     def fit(cls, build_dir: str | Path, scene_id: str | None = None, *, split: str = "train",
             params: BaselineParams | None = None) -> Predictor:
         """Fit from the public ``split`` (training) tree of a build."""
-        data = load_public(build_dir, split, scene_id=scene_id)
+        return cls.fit_dirs(public_scene_dirs(build_dir, scene_id), split=split, params=params)
+
+    @classmethod
+    def fit_dirs(cls, scene_dirs: Sequence[Path], *, split: str = "train",
+                 params: BaselineParams | None = None) -> Predictor:
+        """Fit from the public ``split`` trees of exactly these scene folders (LOSO: the others)."""
+        data = load_public_dirs(scene_dirs, split)
         if not data.history:
-            msg = describe("no public training history to fit a baseline from", file=build_dir,
-                           record=f"split {split}", expected="public/<split>/history/part-*.parquet rows",
+            msg = describe("no public training history to fit a baseline from",
+                           file=", ".join(str(d) for d in scene_dirs), record=f"split {split}",
+                           expected="public/<split>/history/part-*.parquet rows",
                            found="none", fix="build the scene first (a held-out home has no training split)")
             raise EvaluationError(msg)
         model = cls(params=params or BaselineParams.from_manifest())
         model.fit_data(data)
-        model.fitted_on = {"split": split, "scenes": [p.name for p in public_scene_dirs(build_dir, scene_id)],
+        model.fitted_on = {"split": split, "scenes": [Path(p).name for p in scene_dirs],
                            "episodes": len(data.episodes), "history_rows": len(data.history)}
         return model
 
@@ -288,30 +339,46 @@ class ObjectFrequency(Predictor):
 
 @dataclass
 class TimeFrequency(Predictor):
+    """The paper's Time-Conditioned Prior: P(state | object, hour bin, weekday bin).
+
+    Counts of the object's positive training sightings per hour-of-day bin and per (hour
+    bin, weekday bin) cell of the sighting time, backed off hierarchically to the query's
+    hour bin and then to Object Frequency (:func:`_backoff`), so a thin cell follows its
+    parent. Both bins are functions of the public time only.
+    """
+
     name: ClassVar[str] = "time_frequency"
     #: object key -> hour bin (as str) -> state -> sightings
     hour_counts: dict[str, dict[str, dict[str, float]]] = field(default_factory=dict)
+    #: object key -> "<hour bin>|<weekday bin>" -> state -> sightings
+    cell_counts: dict[str, dict[str, dict[str, float]]] = field(default_factory=dict)
 
     def fit_data(self, data: PublicSplit) -> None:
         super().fit_data(data)
-        counts: dict[str, dict[str, dict[str, float]]] = defaultdict(lambda: defaultdict(lambda: defaultdict(float)))
+        hours: dict[str, dict[str, dict[str, float]]] = defaultdict(lambda: defaultdict(lambda: defaultdict(float)))
+        cells: dict[str, dict[str, dict[str, float]]] = defaultdict(lambda: defaultdict(lambda: defaultdict(float)))
         for r in sorted(data.history.values(), key=lambda r: r["evidence_id"]):
             if is_positive(r, self.params):
-                b = str(hour_bin(float(r["t"]), self.params))
-                counts[_key(r["household_id"], r["object_id"])][b][r["state_id"]] += 1.0
-        self.hour_counts = _plain(counts)
+                key, t = _key(r["household_id"], r["object_id"]), float(r["t"])
+                hours[key][str(hour_bin(t, self.params))][r["state_id"]] += 1.0
+                cells[key][calendar_cell(t, self.params)][r["state_id"]] += 1.0
+        self.hour_counts = _plain(hours)
+        self.cell_counts = _plain(cells)
 
     def predict(self, episode: Mapping[str, Any], history: Sequence[Mapping[str, Any]]) -> dict[str, float]:
-        base = self.object_frequency(episode)
-        b = str(hour_bin(float(episode["query_time"]), self.params))
-        counts = self.hour_counts.get(_key(episode["household_id"], episode["object_id"]), {}).get(b, {})
-        return _backoff(counts, base, self.params.backoff_weight, _candidates(episode))
+        cands = _candidates(episode)
+        key, t = _key(episode["household_id"], episode["object_id"]), float(episode["query_time"])
+        w = self.params.backoff_weight
+        by_hour = _backoff(self.hour_counts.get(key, {}).get(str(hour_bin(t, self.params)), {}),
+                           self.object_frequency(episode), w, cands)
+        return _backoff(self.cell_counts.get(key, {}).get(calendar_cell(t, self.params), {}), by_hour, w, cands)
 
     def tables(self) -> dict[str, Any]:
-        return {**super().tables(), "hour_counts": self.hour_counts}
+        return {**super().tables(), "hour_counts": self.hour_counts, "cell_counts": self.cell_counts}
 
     def load_tables(self, doc: Mapping[str, Any]) -> None:
         self.hour_counts = _plain(doc.get("hour_counts") or {})
+        self.cell_counts = _plain(doc.get("cell_counts") or {})
 
 
 @dataclass
@@ -349,11 +416,204 @@ class Markov(Predictor):
         self.transition_counts = _plain(doc.get("transition_counts") or {})
 
 
+def sighting_chains(data: PublicSplit, p: BaselineParams) -> dict[str, list[list[Mapping[str, Any]]]]:
+    """Object key -> the positive-sighting chains of its training histories, in time order.
+
+    Each training episode's history is the target's own evidence in one world, so a chain
+    never joins two paired worlds. Only the episode's target object is kept (its history
+    holds nothing else).
+    """
+    out: dict[str, list[list[Mapping[str, Any]]]] = defaultdict(list)
+    for ep in data.episodes:
+        chain = [r for r in data.history_of(ep) if is_positive(r, p) and r["object_id"] == ep["object_id"]]
+        chain.sort(key=lambda r: (float(r["t"]), r["evidence_id"]))
+        if chain:
+            out[_key(ep["household_id"], ep["object_id"])].append(chain)
+    return out
+
+
+@dataclass
+class InstanceHotspot(Predictor):
+    """The paper's Instance Hotspot: where the target instance spends its time, from its own
+    training trajectory only.
+
+    The trajectory is the target's positive sightings in each training history (one world
+    each). Between two consecutive sightings ``a -> b`` the instance is credited with the
+    elapsed time (capped at ``hotspot_max_gap_h``): all of it to the state when both are at
+    the same state, half to each state otherwise. Each interval is counted once (histories
+    of one world overlap). The occupancy is turned into pseudo-counts with the number of
+    intervals as the sample size, so the smoothing weighs like Object Frequency's:
+    ``p(s) = (n * share(s) + alpha) / (n + alpha * |candidates|)``. Unlike Object
+    Frequency (a count of sightings, which follows where and how often the patrol looks),
+    a state the instance sits at for long stretches weighs more than one it is briefly seen
+    at on every patrol. No other object's rows enter the instance's table.
+    """
+
+    name: ClassVar[str] = "instance_hotspot"
+    #: object key -> state -> share of the instance's observed time there (sums to 1)
+    dwell_share: dict[str, dict[str, float]] = field(default_factory=dict)
+    #: object key -> number of sighting intervals behind the share
+    intervals: dict[str, float] = field(default_factory=dict)
+
+    def fit_data(self, data: PublicSplit) -> None:
+        super().fit_data(data)
+        cap = self.params.hotspot_max_gap_h * 3600.0
+        shares: dict[str, dict[str, float]] = {}
+        n_int: dict[str, float] = {}
+        for key, chains in sighting_chains(data, self.params).items():
+            seen: set[tuple[str, str]] = set()
+            dwell: dict[str, float] = defaultdict(float)
+            for chain in chains:
+                for a, b in zip(chain, chain[1:], strict=False):
+                    pair = (a["evidence_id"], b["evidence_id"])
+                    if pair in seen:
+                        continue
+                    seen.add(pair)
+                    dt = min(max(float(b["t"]) - float(a["t"]), 0.0), cap)
+                    if a["state_id"] == b["state_id"]:
+                        dwell[a["state_id"]] += dt
+                    else:
+                        dwell[a["state_id"]] += dt / 2.0
+                        dwell[b["state_id"]] += dt / 2.0
+            total = math.fsum(dwell.values())
+            if total > 0:
+                shares[key] = {s: v / total for s, v in dwell.items()}
+                n_int[key] = float(len(seen))
+        self.dwell_share = _plain(shares)
+        self.intervals = {k: float(n_int[k]) for k in sorted(n_int)}
+
+    def predict(self, episode: Mapping[str, Any], history: Sequence[Mapping[str, Any]]) -> dict[str, float]:
+        key = _key(episode["household_id"], episode["object_id"])
+        share = self.dwell_share.get(key)
+        if not share:
+            return self.object_frequency(episode)  # one sighting or none: no interval to weigh
+        n = self.intervals.get(key, 0.0)
+        return _smoothed({s: n * v for s, v in share.items()}, _candidates(episode), self.params.smoothing)
+
+    def tables(self) -> dict[str, Any]:
+        return {**super().tables(), "dwell_share": self.dwell_share, "intervals": self.intervals}
+
+    def load_tables(self, doc: Mapping[str, Any]) -> None:
+        self.dwell_share = _plain(doc.get("dwell_share") or {})
+        self.intervals = {str(k): float(v) for k, v in sorted((doc.get("intervals") or {}).items())}
+
+
+#: History-relative roles of a candidate state (History Role); every candidate has exactly one.
+ROLES = ("last", "seen", "viewed", "never", UNKNOWN)
+ALL_CATEGORIES = "*"
+
+
+def dt_bin_label(dt: float | None, p: BaselineParams) -> str:
+    """Elapsed-time bin since the last positive sighting ("none": no sighting in the history)."""
+    if dt is None:
+        return "none"
+    return str(sum(1 for e in p.role_dt_edges_s if dt >= e))
+
+
+def candidate_roles(candidates: Sequence[str], history: Iterable[Mapping[str, Any]], query_time: float,
+                    p: BaselineParams) -> tuple[dict[str, str], str]:
+    """Role of each candidate relative to the public history before ``query_time`` and the
+    elapsed-time bin since the last sighting.
+
+    ``last``: the state of the latest positive sighting; ``seen``: sighted there earlier;
+    ``viewed``: looked at (a seen/notseen row) without a positive sighting; ``never``: no
+    row at it; ``unknown``: the unknown candidate. A last sighting outside the candidates
+    leaves no candidate with the ``last`` role.
+    """
+    rows = sorted((r for r in history if float(r["t"]) <= query_time and r.get("outcome") != "activity"),
+                  key=lambda r: (float(r["t"]), str(r["evidence_id"])))
+    pos = [r for r in rows if is_positive(r, p)]
+    last = str(pos[-1]["state_id"]) if pos else None
+    seen = {str(r["state_id"]) for r in pos}
+    viewed = {str(r["state_id"]) for r in rows}
+    roles = {}
+    for s in candidates:
+        if s == UNKNOWN:
+            roles[s] = UNKNOWN
+        elif s == last:
+            roles[s] = "last"
+        elif s in seen:
+            roles[s] = "seen"
+        elif s in viewed:
+            roles[s] = "viewed"
+        else:
+            roles[s] = "never"
+    dt = None if not pos else query_time - float(pos[-1]["t"])
+    return roles, dt_bin_label(dt, p)
+
+
+@dataclass
+class HistoryRole(Predictor):
+    """Category-level prior over the *history-relative role* of the current state.
+
+    State ids are per-scene keyed hashes and the public tree carries no per-state attribute
+    (no receptacle category, no room), so the only public description of a candidate that
+    means the same thing in every scene is its role in the target's own public history
+    (:func:`candidate_roles`). The model is the per-candidate hit rate of each role,
+    ``q(role | target_category, dt bin)``, from pseudo-queries: every positive sighting in a
+    training history, "predicted" from the part of that history before it (one world each;
+    each sighting used once). Smoothed ``(hits + alpha) / (n + 2 alpha)`` for the pooled
+    categories and backed off per category ``(hits + w q_all) / (n + w)``; the belief is
+    ``p(s) ∝ q(role(s))`` over the episode's candidates. Nothing is keyed by scene,
+    household or state id, so a model fitted on other scenes applies to a held-out one
+    (the LOSO column of the prediction table).
+    """
+
+    name: ClassVar[str] = "history_role"
+    #: category (or "*") -> dt bin -> role -> [hits, candidates of that role]
+    role_counts: dict[str, dict[str, dict[str, list[float]]]] = field(default_factory=dict)
+
+    def fit_data(self, data: PublicSplit) -> None:
+        super().fit_data(data)
+        counts: dict[str, dict[str, dict[str, list[float]]]] = defaultdict(
+            lambda: defaultdict(lambda: defaultdict(lambda: [0.0, 0.0])))
+        used: set[str] = set()
+        for ep in data.episodes:  # sorted by episode id: deterministic choice among overlapping histories
+            rows = sorted((r for r in data.history_of(ep) if r.get("outcome") != "activity"),
+                          key=lambda r: (float(r["t"]), str(r["evidence_id"])))
+            cands = _candidates(ep)
+            for i, r in enumerate(rows):
+                if not is_positive(r, self.params) or r["evidence_id"] in used:
+                    continue
+                used.add(r["evidence_id"])
+                roles, dtb = candidate_roles(cands, rows[:i], float(r["t"]), self.params)
+                label = str(r["state_id"]) if r["state_id"] in roles else UNKNOWN
+                for cat in (str(ep.get("target_category") or ""), ALL_CATEGORIES):
+                    cell = counts[cat][dtb]
+                    for s, role in roles.items():
+                        cell[role][1] += 1.0
+                        cell[role][0] += 1.0 if s == label else 0.0
+        self.role_counts = {c: {b: {r: [float(x) for x in v] for r, v in sorted(cell.items())}
+                                for b, cell in sorted(bins.items())} for c, bins in sorted(counts.items())}
+
+    def role_rate(self, category: str, dtb: str, role: str) -> float:
+        """Smoothed probability that a candidate of ``role`` holds the target."""
+        a, w = self.params.smoothing, self.params.backoff_weight
+        hits, n = self.role_counts.get(ALL_CATEGORIES, {}).get(dtb, {}).get(role, [0.0, 0.0])
+        q_all = (hits + a) / (n + 2.0 * a)
+        hits, n = self.role_counts.get(category, {}).get(dtb, {}).get(role, [0.0, 0.0])
+        return (hits + w * q_all) / (n + w)
+
+    def predict(self, episode: Mapping[str, Any], history: Sequence[Mapping[str, Any]]) -> dict[str, float]:
+        roles, dtb = candidate_roles(_candidates(episode), history, float(episode["query_time"]), self.params)
+        cat = str(episode.get("target_category") or "")
+        return _normalized({s: self.role_rate(cat, dtb, role) for s, role in roles.items()})
+
+    def tables(self) -> dict[str, Any]:
+        return {**super().tables(), "role_counts": self.role_counts}
+
+    def load_tables(self, doc: Mapping[str, Any]) -> None:
+        self.role_counts = {c: {b: {r: [float(x) for x in v] for r, v in sorted(cell.items())}
+                                for b, cell in sorted(bins.items())}
+                            for c, bins in sorted((doc.get("role_counts") or {}).items())}
+
+
 PREDICTORS: dict[str, type[Predictor]] = {c.name: c for c in (Uniform, LastSeen, ObjectFrequency, TimeFrequency,
-                                                             Markov)}
+                                                             Markov, InstanceHotspot, HistoryRole)}
 #: Display names used in the paper's tables.
 DISPLAY = {"uniform": "Uniform", "last_seen": "Last Seen", "object_frequency": "Object Frequency",
-           "time_frequency": "Time Frequency", "markov": "Markov"}
+           "time_frequency": "Time Frequency", "markov": "Markov", "instance_hotspot": "Instance Hotspot",
+           "history_role": "History Role"}
 
 
 def predictor_class(name: str) -> type[Predictor]:

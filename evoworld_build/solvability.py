@@ -433,6 +433,81 @@ def prediction_table(build_dir: str | Path, split: str, models: Mapping[str, Pat
             "rows": rows}
 
 
+# ---------------------------------------------------------------------------------------
+# Leave-one-scene-out prediction table
+# ---------------------------------------------------------------------------------------
+
+LOSO_MIN_SCENES = 2
+
+
+def loso_fit(train_scene_dirs: Sequence[Path], models_dir: Path,
+             names: Sequence[str] | None = None) -> dict[str, predictors.Predictor]:
+    """Every baseline predictor fitted on the public train split of ``train_scene_dirs`` only
+    (the held-out scene is not among them and none of its files is opened)."""
+    out = {}
+    for name in names or list(predictors.PREDICTORS):
+        model = predictors.predictor_class(name).fit_dirs(list(train_scene_dirs))
+        model.save(models_dir / f"{name}.json")
+        out[name] = model
+    return out
+
+
+def loso_prediction_table(build_dir: str | Path, split: str, work: Path,
+                          names: Sequence[str] | None = None) -> dict[str, Any]:
+    """Leave-one-scene-out current-state prediction (the paper's tab:predictors, LOSO columns).
+
+    For each scene of the build folder in turn, every predictor is fitted on the **other**
+    scenes' public train split and scored on the held-out scene's ``split`` P episodes by
+    the evaluator's P-track scorer; Top-1 (%), MRR and NLL are pooled over all held-out
+    episodes (and over the changed-only subset). What transfers: state ids are per-scene
+    keyed hashes and the public tree holds no per-state attribute (receptacle category,
+    room), so the scene-keyed count tables (Object Frequency, Time Frequency, Markov,
+    Instance Hotspot) have no entry for a held-out scene and reduce to their smoothing
+    (uniform) there; Last Seen needs no fit; History Role transfers through the target
+    category and each candidate's role in the episode's own public history. With fewer
+    than two scenes the table says so (``available: False``) and holds no rows.
+    """
+    scenes = predictors.public_scene_dirs(build_dir)
+    if len(scenes) < LOSO_MIN_SCENES:
+        return {"available": False, "scenes": [d.name for d in scenes],
+                "reason": f"LOSO needs >= {LOSO_MIN_SCENES} scenes in the build folder; {Path(build_dir)} holds "
+                          f"{len(scenes)} ({', '.join(d.name for d in scenes)}). Build more scenes into the same "
+                          "--out folder and pass that folder as --build."}
+    p = MetricParams.from_manifest()
+    names = list(names or predictors.PREDICTORS)
+    pooled: dict[str, list[dict[str, Any]]] = {n: [] for n in names}
+    per_scene: dict[str, dict[str, Any]] = {}
+    for held in scenes:
+        others = [d for d in scenes if d != held]
+        base = work / "loso" / held.name
+        models = loso_fit(others, base / "models", names)
+        pe = evaluator.p_episodes(held, split)
+        labels = {r["episode_id"]: pe.episodes.private[r["episode_id"]]["transition_class"]
+                  for r in pe.episodes.public}
+        per_scene[held.name] = {"fitted_on": [d.name for d in others], "episodes": len(pe.ids), "predictors": {}}
+        for name in names:
+            path = _write_predictions(models[name], held, split, base / "predictions" / f"{name}.parquet")
+            evaluator.evaluate_predictions(held, split, path, out_dir=base / "scores" / name, params=p)
+            per_ep = [json.loads(x) for x in (base / "scores" / name / "episodes.jsonl").read_text().splitlines()]
+            for e in per_ep:
+                e["changed"] = labels[e["episode_id"]] in CHANGED
+            pooled[name].extend(per_ep)
+            per_scene[held.name]["predictors"][name] = _mean_pmetrics(per_ep)
+    rows = [{"predictor": n, "label": predictors.DISPLAY[n], **_mean_pmetrics(pooled[n]),
+             "changed_only": _mean_pmetrics([e for e in pooled[n] if e["changed"]]),
+             "transfers": n in LOSO_TRANSFERS}
+            for n in names]
+    return {"available": True, "split": split, "scenes": [d.name for d in scenes],
+            "episodes": len(next(iter(pooled.values()))) if pooled else 0,
+            "changed_only_episodes": sum(1 for e in next(iter(pooled.values()), []) if e["changed"]),
+            "per_scene": per_scene, "rows": rows}
+
+
+#: Predictors whose fitted tables carry over to an unseen scene (the others are keyed by
+#: scene-specific household / object / state ids; Last Seen and Uniform need no fit).
+LOSO_TRANSFERS = ("uniform", "last_seen", "history_role")
+
+
 def _write_predictions(model: Any, build_dir: str | Path, split: str, path: Path) -> Path:
     import pyarrow as pa
 
@@ -575,6 +650,8 @@ def validate(build_dir: str | Path, out_dir: str | Path, *, split: str = "test",
     if predictions:
         echo("prediction table ...")
         report["tables"]["prediction"] = prediction_table(build_dir, split, models, out)
+        echo("leave-one-scene-out prediction table ...")
+        report["tables"]["prediction_loso"] = loso_prediction_table(build_dir, split, out)
     summaries: list[dict[str, Any]] = []
     if agents:
         eps = evaluator.load_episodes(build_dir, split, AGENT_FAMILIES)
@@ -624,7 +701,7 @@ def build_report_section(scene_dir: str | Path, *, root_seed: int, split: str = 
     """
     scene_dir = Path(scene_dir)
     out = scene_dir / "solvability"
-    have = {"last_seen", "uniform", "object_frequency", "time_frequency", "markov"}
+    have = set(predictors.PREDICTORS)
     if reference_available():
         have |= {"reference", *(f"reference_{v}" for v in REFERENCE_VARIANTS if v != "full")}
     chosen = [m for m in methods if m in have]
@@ -736,6 +813,8 @@ def format_report(report: Mapping[str, Any]) -> str:
             lines.append(f"| {r['label']} | {_f(r['top1_pct'])} | {_f(r['mrr'], 4)} | {_f(r['nll'], 4)} | "
                          f"{_f(r['ece'], 3)} | {_f(c['top1_pct'])} | {_f(c['mrr'], 4)} | {_f(c['nll'], 4)} |")
         lines.append("")
+    if "prediction_loso" in t:
+        lines += format_loso(t["prediction_loso"], t.get("prediction"))
     if "paired_worlds" in t:
         s = report.get("sample", {})
         lines += ["## Paired worlds (navigation SR, %)", "",
@@ -749,7 +828,9 @@ def format_report(report: Mapping[str, Any]) -> str:
     if "evidence_update" in t:
         rows = t["evidence_update"]["rows"]
         lines += ["## Evidence update rules (reference agent)", ""]
-        if not rows:
+        if not rows and report.get("reference_available"):
+            lines += ["Not run: no reference-agent variant was selected (--no-reference or --methods).", ""]
+        elif not rows:
             lines += ["Not run: the reference agent (agents/reference.py, evoworld_build.belief) is not available.",
                       ""]
         else:
@@ -791,6 +872,28 @@ def format_report(report: Mapping[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def format_loso(loso: Mapping[str, Any], temporal: Mapping[str, Any] | None) -> list[str]:
+    """Markdown of the Temporal vs LOSO prediction table (the paper's tab:predictors)."""
+    lines = ["## Current-state prediction: Temporal vs leave-one-scene-out", ""]
+    if not loso.get("available"):
+        return [*lines, f"LOSO not computed: {loso['reason']}", ""]
+    temp = {r["predictor"]: r for r in (temporal or {}).get("rows", [])}
+    lines += [f"LOSO: each of {len(loso['scenes'])} scenes ({', '.join(loso['scenes'])}) held out in turn, predictors "
+              f"fitted on the other scenes' public train split, scored on the held-out scene's `{loso['split']}` P "
+              f"episodes ({loso['episodes']} in all, {loso['changed_only_episodes']} changed-only). State ids are "
+              "per-scene keyed hashes and the public tree has no per-state attribute, so only Uniform, Last Seen "
+              "and History Role (target category x the candidate's role in its own public history) carry over; "
+              "the scene-keyed count tables reduce to uniform on an unseen scene (marked *). Top-1 in percent.", "",
+              "| predictor | Temporal Top-1 | MRR | NLL | LOSO Top-1 | MRR | NLL |", "|---|---|---|---|---|---|---|"]
+    for r in loso["rows"]:
+        tr = temp.get(r["predictor"], {})
+        mark = "" if r["transfers"] else " *"
+        lines.append(f"| {r['label']}{mark} | {_f(tr.get('top1_pct'))} | {_f(tr.get('mrr'), 4)} | "
+                     f"{_f(tr.get('nll'), 4)} | {_f(r['top1_pct'])} | {_f(r['mrr'], 4)} | {_f(r['nll'], 4)} |")
+    lines.append("")
+    return lines
+
+
 def card_section(report: Mapping[str, Any]) -> list[str]:
     """Dataset-card lines (Markdown) summarizing a solvability report (aggregates only)."""
     g = report["gate"]
@@ -822,6 +925,15 @@ def card_section(report: Mapping[str, Any]) -> list[str]:
         lines += ["| predictor | Top-1 (%) | MRR | NLL |", "|---|---|---|---|"]
         for r in t["prediction"]["rows"]:
             lines.append(f"| {r['label']} | {_f(r['top1_pct'])} | {_f(r['mrr'], 4)} | {_f(r['nll'], 4)} |")
+        lines.append("")
+    loso = t.get("prediction_loso") or {}
+    if loso.get("available"):
+        lines += [f"Leave-one-scene-out ({len(loso['scenes'])} scenes, each held out in turn; * = scene-keyed tables "
+                  "that cannot transfer to an unseen scene):", "",
+                  "| predictor | LOSO Top-1 (%) | MRR | NLL |", "|---|---|---|---|"]
+        for r in loso["rows"]:
+            lines.append(f"| {r['label']}{'' if r['transfers'] else ' *'} | {_f(r['top1_pct'])} | {_f(r['mrr'], 4)} | "
+                         f"{_f(r['nll'], 4)} |")
         lines.append("")
     return lines
 

@@ -16,7 +16,11 @@ from tests.evaluation_fixtures import built_scene
 
 HH, OBJ = "hh_test", "obj_mug"
 A, B, C = "st_a", "st_b", "st_c"
-P = BaselineParams(smoothing=0.25, last_seen_mass=0.95, hour_bin_h=2.0, backoff_weight=2.0, min_seen_confidence=0.5)
+P = BaselineParams(smoothing=0.25, last_seen_mass=0.95, hour_bin_h=2.0, backoff_weight=2.0, min_seen_confidence=0.5,
+                   weekday_bins=(0, 0, 0, 0, 0, 1, 1), hotspot_max_gap_h=12.0,
+                   role_dt_edges_s=(3600.0, 21600.0, 86400.0))
+H = 3600.0
+DAY = 86400.0
 
 
 def _obs(eid: str, t: float, state: str, outcome: str = "seen", confidence: float = 0.9) -> dict:
@@ -27,8 +31,8 @@ def _obs(eid: str, t: float, state: str, outcome: str = "seen", confidence: floa
 
 
 def _episode(eid: str, query_time: float, history: list[str], candidates=(A, B, C)) -> dict:
-    return {"episode_id": eid, "household_id": HH, "object_id": OBJ, "query_time": query_time,
-            "candidate_states": [*candidates, "unknown"], "history_evidence_ids": history}
+    return {"episode_id": eid, "household_id": HH, "object_id": OBJ, "target_category": "mug",
+            "query_time": query_time, "candidate_states": [*candidates, "unknown"], "history_evidence_ids": history}
 
 
 def _data() -> PublicSplit:
@@ -85,6 +89,97 @@ def test_time_frequency_by_hand():
     assert p == pytest.approx(want)
     # An hour without sightings backs off to the object frequency exactly.
     assert m.predict(_episode("q", 3 * 3600.0, []), []) == pytest.approx(base)
+
+
+def test_time_frequency_weekday_cells_by_hand():
+    """Hour x weekday cell -> hour bin -> object frequency, each level a pseudo-count backoff."""
+    rows = [_obs("w1", 8.2 * H, A), _obs("w2", DAY + 8.4 * H, A), _obs("w3", 2 * DAY + 9.1 * H, A),
+            _obs("s1", 5 * DAY + 8.5 * H, C),  # Saturday (day 5): weekend bin
+            _obs("n1", 3 * DAY + 15.0 * H, B)]  # another hour bin
+    m = predictors.TimeFrequency(params=P)
+    m.fit_data(PublicSplit([_episode("ep", 6 * DAY, [r["evidence_id"] for r in rows])],
+                           {r["evidence_id"]: r for r in rows}))
+    key = f"{HH}|{OBJ}"
+    assert m.hour_counts[key] == {"4": {A: 3.0, C: 1.0}, "7": {B: 1.0}}
+    assert m.cell_counts[key] == {"4|0": {A: 3.0}, "4|1": {C: 1.0}, "7|0": {B: 1.0}}
+    assert predictors.weekday_bin(7 * DAY + 9 * H, P) == 0 and predictors.weekday_bin(13 * DAY, P) == 1
+    base = m.object_frequency(_episode("q", 0.0, []))
+    hour = {s: (2.0 * base[s] + {A: 3.0, C: 1.0}.get(s, 0.0)) / (4.0 + 2.0) for s in base}
+    weekday = m.predict(_episode("q", 7 * DAY + 9.5 * H, []), [])  # Monday 09:30: cell 4|0
+    assert weekday == pytest.approx({s: (2.0 * hour[s] + (3.0 if s == A else 0.0)) / 5.0 for s in base})
+    weekend = m.predict(_episode("q", 12 * DAY + 9.5 * H, []), [])  # Saturday 09:30: cell 4|1
+    assert weekend == pytest.approx({s: (2.0 * hour[s] + (1.0 if s == C else 0.0)) / 3.0 for s in base})
+    assert weekend[C] > weekday[C] and weekday[A] > weekend[A]
+    # The object marginal does not depend on the time: Object Frequency gives one answer.
+    of = predictors.ObjectFrequency(params=P)
+    of.fit_data(PublicSplit([], {r["evidence_id"]: r for r in rows}))
+    assert of.predict(_episode("q", 7 * DAY + 9.5 * H, []), []) == of.predict(_episode("q", 12 * DAY + 9.5 * H, []), [])
+
+
+def test_instance_hotspot_by_hand():
+    m = _fitted(predictors.InstanceHotspot)
+    # Chains: ep1 e1 A(8h) -> e2 A(9h) -> e3 B(12h); ep2 e2 -> e3 (counted once) -> e6 A(32.5h)
+    # -> e7 B(36.5h) -> e8 st_x(38h). Dwell: A 1 + 1.5 + 6 (20.5 h gap capped at 12 h, split) + 2;
+    # B 1.5 + 6 + 2 + 0.75; st_x 0.75; 5 intervals.
+    key = f"{HH}|{OBJ}"
+    dwell = {A: 10.5, B: 10.25, "st_x": 0.75}
+    assert m.intervals[key] == 5.0
+    assert m.dwell_share[key] == pytest.approx({s: v / 21.5 for s, v in dwell.items()})
+    w = {A: 5 * 10.5 / 21.5 + 0.25, B: 5 * 10.25 / 21.5 + 0.25, C: 0.25, "unknown": 5 * 0.75 / 21.5 + 0.25}
+    total = sum(w.values())
+    assert m.predict(_episode("q", 0.0, []), []) == pytest.approx({s: v / total for s, v in w.items()})
+    # Object Frequency counts sightings (A 3, B 2): a different distribution.
+    assert m.predict(_episode("q", 0.0, []), []) != pytest.approx(_fitted(predictors.ObjectFrequency).predict(
+        _episode("q", 0.0, []), []))
+
+
+def test_instance_hotspot_uses_only_the_target_instance():
+    """Rows of other objects (even inside the target's episode history) never enter its table."""
+    data = _data()
+    other = [{**_obs("o1", 10 * H, C), "object_id": "obj_other"}, {**_obs("o2", 11 * H, C), "object_id": "obj_other"},
+             {**_obs("o3", 30 * H, A), "object_id": "obj_other"}]
+    hist = dict(data.history) | {r["evidence_id"]: r for r in other}
+    eps = [{**data.episodes[0], "history_evidence_ids": [*data.episodes[0]["history_evidence_ids"], "o1", "o2"]},
+           data.episodes[1],
+           {**_episode("ep3", 40 * H, ["o1", "o2", "o3"]), "object_id": "obj_other"}]
+    m = predictors.InstanceHotspot(params=P)
+    m.fit_data(PublicSplit(eps, hist))
+    ref = _fitted(predictors.InstanceHotspot)
+    key = f"{HH}|{OBJ}"
+    assert m.dwell_share[key] == ref.dwell_share[key] and m.intervals[key] == ref.intervals[key]
+    assert f"{HH}|obj_other" in m.dwell_share
+    # ...while a change to the target's own trajectory changes it.
+    moved = {**data.history, "e6": {**data.history["e6"], "state_id": C}}
+    m2 = predictors.InstanceHotspot(params=P)
+    m2.fit_data(PublicSplit(data.episodes, moved))
+    assert m2.dwell_share[key] != ref.dwell_share[key]
+
+
+def test_history_roles_and_counts_by_hand():
+    hist = [_obs("r1", 1 * H, A), _obs("r2", 2 * H, B, "notseen"), _obs("r3", 3 * H, B), _obs("r4", 4 * H, C, "notseen"),
+            _obs("r5", 9 * H, A, confidence=0.2)]  # weak: a look, not a sighting
+    roles, dtb = predictors.candidate_roles([A, B, C, "st_d", "unknown"], hist, 10 * H, P)
+    assert roles == {B: "last", A: "seen", C: "viewed", "st_d": "never", "unknown": "unknown"}
+    assert dtb == "2"  # 7 h since the last sighting: the 6-24 h bin
+    assert predictors.candidate_roles([A, "unknown"], [], 10 * H, P)[1] == "none"
+    m = _fitted(predictors.HistoryRole)
+    # Pseudo-queries (see the module): e1 none/never; e2, e3 bin 1 from last A; e6 bin 2 (20.5 h after B),
+    # a 'seen' hit; e7 bin 1 'seen' hit; e8 (st_x, outside the candidates) an 'unknown' hit.
+    want = {"none": {"never": [1.0, 3.0], "unknown": [0.0, 1.0]},
+            "1": {"last": [1.0, 4.0], "seen": [1.0, 2.0], "never": [1.0, 6.0], "unknown": [1.0, 4.0]},
+            "2": {"last": [0.0, 1.0], "seen": [1.0, 1.0], "never": [0.0, 1.0], "unknown": [0.0, 1.0]}}
+    assert m.role_counts == {"*": want, "mug": want}
+    ep = _episode("q", 40 * H, [])
+    p = m.predict(ep, [_obs("h1", 39 * H, A), _obs("h2", 38 * H, B)])  # last A 1 h ago (bin 1), B seen
+    q_all = {r: (h + 0.25) / (n + 0.5) for r, (h, n) in want["1"].items()}
+    q = {r: (h + 2.0 * q_all[r]) / (n + 2.0) for r, (h, n) in want["1"].items()}
+    w = {A: q["last"], B: q["seen"], C: q["never"], "unknown": q["unknown"]}
+    assert p == pytest.approx({s: v / sum(w.values()) for s, v in w.items()})
+    # Nothing is keyed by household, object or state: another home's episode gets the same rates.
+    other = {**ep, "household_id": "hh_other", "object_id": "obj_x", "candidate_states": ["st_1", "st_2", "unknown"]}
+    p2 = m.predict(other, [{**_obs("h1", 39 * H, "st_1"), "object_id": "obj_x"}])
+    w2 = {"st_1": q["last"], "st_2": q["never"], "unknown": q["unknown"]}
+    assert p2 == pytest.approx({s: v / sum(w2.values()) for s, v in w2.items()})
 
 
 def test_markov_pairs_by_hand_and_deduplicated():
@@ -185,3 +280,72 @@ def test_last_seen_is_right_in_static_worlds(scene, tmp_path):
     assert static["_episodes"]["value"] > 0
     assert static["Top-1"]["value"] >= 0.9, static
     assert len(pe.ids) == res["episodes"]
+
+
+def test_fit_opens_only_public_train_files(scene, monkeypatch):
+    """Every file a baseline fit opens is under ``<scene>/public/train/`` (mirrors the belief test)."""
+    opened: list[Path] = []
+    real = predictors._parts
+
+    def spy(folder, schema):
+        opened.append(Path(folder))
+        return real(folder, schema)
+
+    monkeypatch.setattr(predictors, "_parts", spy)
+    for name in sorted(predictors.PREDICTORS):
+        predictors.fit(name, scene)
+    assert opened
+    for folder in opened:
+        rel = folder.resolve().relative_to(scene.resolve())
+        assert rel.parts[:2] == ("public", "train"), rel
+
+
+def test_time_frequency_is_time_conditioned_on_a_real_build(scene):
+    """Time Frequency's answer moves with the query's hour and weekday where the training
+    sightings do; Object Frequency's does not. Its cells are the raw public counts."""
+    tf, of = predictors.fit("time_frequency", scene), predictors.fit("object_frequency", scene)
+    data = predictors.load_public(scene, "test", ("P",))
+    tv_hours, tv_of = [], []
+    for ep in data.episodes:
+        day = math.floor(float(ep["query_time"]) / predictors.DAY_S) * predictors.DAY_S
+        by_hour = [tf.predict({**ep, "query_time": day + (h + 0.5) * H}, []) for h in range(6, 23)]
+        tv_hours.append(max(0.5 * sum(abs(a[s] - b[s]) for s in a) for a in by_hour for b in by_hour))
+        base = of.predict(ep, [])
+        tv_of.append(max(0.5 * sum(abs(b[s] - base[s]) for s in b) for b in by_hour))
+        assert all(of.predict({**ep, "query_time": day + h * H}, []) == base for h in (7, 13, 22))
+    assert max(tv_hours) > 0.2, max(tv_hours)  # some object's distribution depends on the hour
+    assert sum(tv_of) / len(tv_of) > 0.05  # and Time Frequency is not Object Frequency
+    # The fitted cells are exactly the public positive sightings per (hour bin, weekday bin).
+    train = predictors.load_public(scene, "train")
+    p = tf.params
+    key = max(tf.state_counts, key=lambda k: sum(tf.state_counts[k].values()))
+    recount: dict[str, dict[str, float]] = {}
+    for r in train.history.values():
+        if f"{r['household_id']}|{r['object_id']}" == key and predictors.is_positive(r, p):
+            cell = recount.setdefault(predictors.calendar_cell(float(r["t"]), p), {})
+            cell[r["state_id"]] = cell.get(r["state_id"], 0.0) + 1.0
+    assert tf.cell_counts[key] == {c: dict(sorted(v.items())) for c, v in sorted(recount.items())}
+    assert len({c.split("|")[1] for c in recount}) == 2  # both weekday bins are filled from 80 training days
+
+
+def test_instance_hotspot_on_a_real_build_reads_only_the_instance(scene):
+    """Fitting on the target instance's own episodes and rows alone gives the same table."""
+    data = predictors.load_public(scene, "train")
+    full = predictors.InstanceHotspot()
+    full.fit_data(data)
+    key = max(full.intervals, key=full.intervals.get)
+    hh, obj = key.split("|")
+    own = PublicSplit([e for e in data.episodes if e["object_id"] == obj and e["household_id"] == hh],
+                      {k: r for k, r in data.history.items() if r["object_id"] == obj})
+    alone = predictors.InstanceHotspot()
+    alone.fit_data(own)
+    assert alone.dwell_share == {key: full.dwell_share[key]} and alone.intervals == {key: full.intervals[key]}
+    assert full.intervals[key] >= 10
+    # and it is not the sighting frequency: for some instances the time shares differ from the
+    # shares of sightings (a place the patrol looks at often but the object only passes through).
+    gaps = []
+    for k, share in full.dwell_share.items():
+        counts = full.state_counts[k]
+        n = sum(counts.values())
+        gaps.append(max(abs(share.get(s, 0.0) - counts.get(s, 0.0) / n) for s in set(share) | set(counts)))
+    assert max(gaps) > 0.05, max(gaps)

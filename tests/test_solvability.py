@@ -158,9 +158,13 @@ def test_validate_end_to_end_with_baseline_agents(scene, tmp_path):
     assert set(pw) == set(names)
     assert all(pw[m][f"{v}_n"] > 0 for m in names for v in solvability.VARIANTS)
     pred = {r["predictor"]: r for r in report["tables"]["prediction"]["rows"]}
-    assert set(pred) == {"uniform", "last_seen", "object_frequency", "time_frequency", "markov"}
+    assert set(pred) == {"uniform", "last_seen", "object_frequency", "time_frequency", "markov", "instance_hotspot",
+                         "history_role"}
     assert pred["last_seen"]["top1_pct"] > pred["uniform"]["top1_pct"]
+    loso = report["tables"]["prediction_loso"]
+    assert loso["available"] is False and loso["scenes"] == [scene.name]
     md = (out / "solvability.md").read_text()
+    assert "LOSO not computed: LOSO needs >= 2 scenes in the build folder" in md
     assert "## Paired worlds" in md and "Oracle Current State (diagnostic" in md
     assert (out / "models" / "last_seen.json").is_file()
     card = release.dataset_card("1.0.0", {"P": {"test": 1}}, {}, {"passed": True, "checks": []}, [scene.name], {},
@@ -186,3 +190,93 @@ def test_baseline_agent_speaks_the_protocol(scene, tmp_path):
             f"--model {model}"
     res = evaluator.evaluate_agent(scene, "test", agent, out_dir=tmp_path / "run", limit=4)
     assert res["completed"] == 4 and res["agent_failures"] == {}
+
+
+# -- leave-one-scene-out ---------------------------------------------------------------------
+
+
+def _two_scene_build(scene: Path, root: Path) -> Path:
+    """A build folder holding two scene folders (copies of the real build's public and
+    private trees under two names): enough to exercise which files each LOSO fit opens."""
+    import shutil
+
+    for name in ("scene_a", "scene_b"):
+        for tree in ("public", "private"):
+            shutil.copytree(scene / tree, root / name / tree)
+    return root
+
+
+def test_loso_fit_never_opens_the_held_out_scene(scene, tmp_path, monkeypatch):
+    from evoworld_build import predictors
+
+    build = _two_scene_build(scene, tmp_path / "out")
+    calls: list[tuple[list[Path], list[Path]]] = []
+    real_parts, real_fit = predictors._parts, solvability.loso_fit
+    opened: list[Path] | None = None
+
+    def parts_spy(folder, schema):
+        if opened is not None:
+            opened.append(Path(folder).resolve())
+        return real_parts(folder, schema)
+
+    def fit_spy(train_dirs, models_dir, names=None):
+        nonlocal opened
+        opened = []
+        try:
+            return real_fit(train_dirs, models_dir, names)
+        finally:
+            calls.append(([Path(d).resolve() for d in train_dirs], opened))
+            opened = None
+
+    monkeypatch.setattr(predictors, "_parts", parts_spy)
+    monkeypatch.setattr(solvability, "loso_fit", fit_spy)
+    names = ["uniform", "last_seen", "object_frequency", "history_role"]
+    table = solvability.loso_prediction_table(build, "test", tmp_path / "work", names)
+    assert table["available"] and table["scenes"] == ["scene_a", "scene_b"]
+    assert [sorted(d.name for d in dirs) for dirs, _ in calls] == [["scene_b"], ["scene_a"]]
+    for dirs, files in calls:
+        assert files
+        held = ({build.resolve() / "scene_a", build.resolve() / "scene_b"} - set(dirs)).pop()
+        for f in files:
+            assert not f.is_relative_to(held), f
+            assert any(f.is_relative_to(d / "public" / "train") for d in dirs), f
+    n = len(evaluator.p_episodes(scene, "test").ids)
+    assert table["episodes"] == 2 * n
+    assert table["per_scene"]["scene_a"]["fitted_on"] == ["scene_b"]
+    rows = {r["predictor"]: r for r in table["rows"]}
+    assert set(rows) == set(names) and rows["history_role"]["transfers"] and not rows["object_frequency"]["transfers"]
+    md = "\n".join(solvability.format_loso(table, None))
+    assert "| History Role |" in md and "| Object Frequency * |" in md
+
+
+def test_loso_needs_two_scenes(scene, tmp_path):
+    table = solvability.loso_prediction_table(scene, "test", tmp_path)
+    assert table == {"available": False, "scenes": [scene.name], "reason": table["reason"]}
+    assert table["reason"].startswith("LOSO needs >= 2 scenes in the build folder")
+    assert "LOSO not computed" in "\n".join(solvability.format_loso(table, None))
+
+
+@pytest.mark.slow
+def test_loso_on_two_real_scenes(scene, tmp_path):
+    """Two real houses: the scene-keyed count tables cannot transfer (they equal Uniform on the
+    held-out house), History Role transfers and beats Uniform."""
+    import shutil
+
+    from evoworld_build import catalog, cli
+    from tests.conftest import shared_stage_cache
+
+    out = tmp_path / "out"
+    shutil.copytree(scene, out / scene.name, symlinks=True)
+    ids = [e.scene_id for e in catalog.load_catalog()]
+    other = next(s for s in ("evo-house-017", "evo-house-010") if s != scene.name and s in ids)
+    args = ["build-scene", other, "--out", str(out), "--cache", str(shared_stage_cache()), "--queries-per-day", "2",
+            "--no-solvability"]
+    res = CliRunner().invoke(cli.main, args)
+    assert res.exit_code == 0, res.output
+    table = solvability.loso_prediction_table(out, "test", tmp_path / "work")
+    assert table["available"] and sorted(table["scenes"]) == sorted([scene.name, other])
+    rows = {r["predictor"]: r for r in table["rows"]}
+    for name in ("object_frequency", "time_frequency", "markov", "instance_hotspot"):
+        assert rows[name]["nll"] == pytest.approx(rows["uniform"]["nll"]), name
+    assert rows["history_role"]["top1_pct"] > rows["uniform"]["top1_pct"] + 30
+    assert rows["history_role"]["nll"] < rows["uniform"]["nll"]
