@@ -124,7 +124,8 @@ def one_run(scene_ids: list[str], warm: Path, base: Path, executor, qpd: int | N
                                                           staging=base / "staging", queries_per_day=qpd,
                                                           executor=executor)
         built = time.perf_counter() - start
-        res = release.make_release("0.0.1", base / "out", builds, root_seed=BENCH_SEED, failed_scenes=failed)
+        res = release.make_release("0.0.1", base / "out", builds, root_seed=BENCH_SEED, failed_scenes=failed,
+                                   workers=executor.workers)
     wall = time.perf_counter() - start
     cpu = _cpu_s() - cpu0
     ok = [o.summary for o in outcomes if o.ok]

@@ -156,7 +156,7 @@ def release_group(ctx: click.Context, version: str | None, out: Path | None, sce
                                                    staging=staging, queries_per_day=queries_per_day, executor=ex,
                                                    on_progress=on_progress, on_done=on_done)
         res = release.make_release(version, out, builds, root_seed=root_seed, echo=bar.write, failed_scenes=failed,
-                                   on_step=on_step)
+                                   on_step=on_step, workers=ex.workers)
     finally:
         bar.close()
     if not keep_staging:

@@ -32,9 +32,10 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import re
 import shutil
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -835,8 +836,50 @@ def _projected_inputs(public_dir: Path, private_dir: Path, layout: ShardLayout, 
                           private_root=private_dir)
 
 
+def _run_checks(inp: Any, names: Sequence[str]) -> tuple[pa.Table | None, list[dict[str, Any]]]:
+    """Run audit checks ``names``: (result rows as a table or None, summary rows)."""
+    from audits import runner
+
+    rep = runner.run(inp, list(names))
+    return (rep.table() if rep.rows else None), [s.to_dict() for s in rep.summary]
+
+
+def _audit_scene_slice(task: tuple) -> tuple[pa.Table | None, list[dict[str, Any]]]:
+    """:data:`RELEASE_ROW_CHECKS` on one scene's rows of the written release (a process-pool task)."""
+    from audits import inputs as ai
+
+    public_dir, private_dir, sid, chunks, root_seed, files = task
+    sl = _scene_slice(public_dir, private_dir, chunks)
+    if sl["public"] is None:
+        return None, []
+    rels = {c.rel for c in chunks if c.tree == "public"}
+    sdir = private_dir / "scenes" / sid
+    scene = ai.SceneData(sid, sdir / "index", sdir / "worlds", sdir / "patrol")
+    inp = ai.AuditInputs(
+        root=public_dir, layout="release", root_seed=root_seed, public=sl["public"],
+        private=sl["private"] if sl["private"] is not None else schemas.empty_table("episode_private"),
+        history=sl["history"] if sl["history"] is not None else _empty_public("observation"),
+        files=[f for f in files if f.rel in rels], scenes={sid: scene}, release_manifest=None,
+        private_root=private_dir)
+    return _run_checks(inp, RELEASE_ROW_CHECKS)
+
+
+def _map_ordered(fn: Callable[[Any], Any], tasks: Sequence[Any], workers: int | None) -> Iterable[Any]:
+    """``map(fn, tasks)`` in ``workers`` spawned processes (in process when 1; all cores when
+    None), results in task order."""
+    workers = workers or os.cpu_count() or 1
+    if workers <= 1 or len(tasks) <= 1:
+        yield from map(fn, tasks)
+        return
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(max_workers=min(workers, len(tasks)), mp_context=mp.get_context("spawn")) as pool:
+        yield from pool.map(fn, tasks)
+
+
 def audit_release(public_dir: Path, private_dir: Path, layout: ShardLayout, root_seed: int,
-                  out_dir: Path) -> tuple[bool, dict[str, dict[str, Any]]]:
+                  out_dir: Path, *, workers: int | None = 1) -> tuple[bool, dict[str, dict[str, Any]]]:
     """Audit the written release: file checks once, row checks one scene slice at a time,
     :data:`RELEASE_WIDE_CHECKS` once over a few columns of every episode.
 
@@ -848,7 +891,6 @@ def audit_release(public_dir: Path, private_dir: Path, layout: ShardLayout, root
     import pyarrow.parquet as pq
 
     from audits import inputs as ai
-    from audits import runner
 
     files = []
     for path in sorted(p for p in public_dir.rglob("*") if p.is_file() and not p.name.endswith(".tmp")):
@@ -867,32 +909,24 @@ def audit_release(public_dir: Path, private_dir: Path, layout: ShardLayout, root
     with parquet_io.atomic_path(out_dir / "audit_manifest.parquet") as tmp:
         writer = pq.ParquetWriter(tmp, arrow, **parquet_io._PARQUET_OPTS)
         try:
+            def take(table: pa.Table | None, rows: list[dict[str, Any]]) -> None:
+                if table is not None:
+                    writer.write_table(table.select(arrow.names).cast(arrow).replace_schema_metadata(arrow.metadata))
+                _merge_summaries(summary, rows)
+
             def part(inp: Any, names: Sequence[str]) -> None:
-                rep = runner.run(inp, list(names))
-                if rep.rows:
-                    writer.write_table(rep.table().select(arrow.names).cast(arrow).replace_schema_metadata(
-                        arrow.metadata))
-                _merge_summaries(summary, [s.to_dict() for s in rep.summary])
+                take(*_run_checks(inp, names))
 
             empty = {"public": _empty_public("episode_public"), "history": _empty_public("observation"),
                      "private": schemas.empty_table("episode_private")}
             part(ai.AuditInputs(root=public_dir, layout="release", root_seed=root_seed, public=empty["public"],
                                 private=empty["private"], history=empty["history"], files=files, scenes={},
                                 release_manifest=None, private_root=private_dir), RELEASE_FILE_CHECKS)
-            for sid in sorted(layout.chunks):
-                sl = _scene_slice(public_dir, private_dir, layout.chunks[sid])
-                if sl["public"] is None:
-                    continue
-                rels = {c.rel for c in layout.chunks[sid] if c.tree == "public"}
-                sdir = private_dir / "scenes" / sid
-                scene = ai.SceneData(sid, sdir / "index", sdir / "worlds", sdir / "patrol")
-                inp = ai.AuditInputs(
-                    root=public_dir, layout="release", root_seed=root_seed, public=sl["public"],
-                    private=sl["private"] if sl["private"] is not None else empty["private"],
-                    history=sl["history"] if sl["history"] is not None else empty["history"],
-                    files=[f for f in files if f.rel in rels], scenes={sid: scene}, release_manifest=None,
-                    private_root=private_dir)
-                part(inp, RELEASE_ROW_CHECKS)
+            # Row checks, one scene slice per task: in ``workers`` processes, but the rows and
+            # summaries are taken in sorted scene order, so the output does not depend on it.
+            tasks = [(public_dir, private_dir, sid, layout.chunks[sid], root_seed, files) for sid in sorted(layout.chunks)]
+            for table, rows in _map_ordered(_audit_scene_slice, tasks, workers):
+                take(table, rows)
             for name, (pub_cols, priv_cols) in RELEASE_WIDE_CHECKS.items():
                 part(_projected_inputs(public_dir, private_dir, layout, root_seed, files, pub_cols, priv_cols), [name])
         finally:
@@ -925,7 +959,7 @@ def _finish(partial: Path, public_dir: Path, private_dir: Path) -> ReleaseResult
 
 def make_release(version: str, out: Path, builds: Sequence[SceneBuild], *, root_seed: int,
                  echo: Callable[[str], None] = lambda s: None, failed_scenes: dict[str, str] | None = None,
-                 on_step: Callable[[str], None] = lambda s: None) -> ReleaseResult:
+                 on_step: Callable[[str], None] = lambda s: None, workers: int | None = 1) -> ReleaseResult:
     """Audit the built scenes (unless their workers did), exclude failed pair groups, write
     the release into a partial folder, audit it once more at the release level, and move it
     into place. ``failed_scenes`` (scene -> reason) are scenes that could not be built:
@@ -934,6 +968,8 @@ def make_release(version: str, out: Path, builds: Sequence[SceneBuild], *, root_
     Resumable: the release is written under ``<out>/.<name>.partial/`` and renamed only
     when complete, so a killed run leaves no release folder; the next run rewrites the
     partial folder (same bytes) or, when it was complete, just finishes the move.
+    ``workers``: processes for the release-level audit of the scene slices (same bytes for
+    any number).
     """
     check_version(version)
     check_release_seed(root_seed)
@@ -985,7 +1021,7 @@ def make_release(version: str, out: Path, builds: Sequence[SceneBuild], *, root_
     change_density_figure(wpub / "figures" / "change_density.png", builds)
     on_step("scene products")
     # 3) Audit the written release: release-level checks only (scene-level ones ran in step 1).
-    passed, final = audit_release(wpub, wpriv, layout, root_seed, wpriv / "audit")
+    passed, final = audit_release(wpub, wpriv, layout, root_seed, wpriv / "audit", workers=workers)
     # Scene-level checks are reported as run (before exclusions: their failed episodes
     # are the excluded ones); the release passes when its release-level checks pass.
     scene_level: dict[str, dict[str, Any]] = {}
