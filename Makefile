@@ -52,7 +52,7 @@ build-scene: check-scene setup ## Build one scene end to end: make build-scene S
 release: setup ## Build, audit and publish a release: make release VERSION=x.y.z SEED_FILE=secret.txt
 	@[ -n "$(VERSION)" ] || { echo "make release needs VERSION=x.y.z" >&2; exit 2; }
 	@[ -n "$(SEED_FILE)" ] || { echo "make release needs SEED_FILE=<file holding the secret root seed>" >&2; exit 2; }
-	$(EVOWORLD) release --version $(VERSION) --out $(OUT) --seed-file $(SEED_FILE)
+	$(EVOWORLD) release --version $(VERSION) --out $(OUT) --seed-file $(SEED_FILE) --solvability
 
 clean: ## Remove build outputs and caches (keeps .venv)
 	rm -rf $(OUT) .cache .pytest_cache .ruff_cache

@@ -126,11 +126,15 @@ def _scene_ids(scenes: tuple[str, ...], manifest: Path | None) -> list[str]:
 @click.option("--staging", type=click.Path(path_type=Path), default=None,
               help="Folder for built scenes (default OUT/.staging-<name>-<version>); a rerun resumes from it.")
 @click.option("--keep-staging", is_flag=True, help="Keep the staging folder after a successful release.")
+@click.option("--solvability/--no-solvability", default=False, show_default=True,
+              help="Run the solvability gate over the built scenes before the merge (Oracle Current State on every "
+                   "retained test episode; reference agent and baselines on a paired sample) and put its tables in "
+                   "the dataset card; the release fails if the gate does. `make release` turns it on.")
 @click.pass_context
 def release_group(ctx: click.Context, version: str | None, out: Path | None, scenes: tuple[str, ...],
                   scenes_manifest: Path | None, seed_file: Path | None, cache: Path | None,
                   queries_per_day: int | None, executor: str, workers: int | None, address: str | None,
-                  staging: Path | None, keep_staging: bool) -> None:
+                  staging: Path | None, keep_staging: bool, solvability: bool) -> None:
     """Build, audit and write a versioned release: evoworld release --version X.Y.Z --out DIR.
 
     Scenes are built in parallel (one unit = one scene and its three worlds), each audited
@@ -155,8 +159,12 @@ def release_group(ctx: click.Context, version: str | None, out: Path | None, sce
         builds, failed, outcomes = executors.build_scenes(scene_ids, root_seed=root_seed, cache=cache or config.cache_dir(),
                                                    staging=staging, queries_per_day=queries_per_day, executor=ex,
                                                    on_progress=on_progress, on_done=on_done)
+        report = None
+        if solvability and builds:
+            bar.write("solvability gate over the built scenes ...")
+            report = release.release_solvability(builds, staging / "_solvability", root_seed=root_seed, echo=bar.write)
         res = release.make_release(version, out, builds, root_seed=root_seed, echo=bar.write, failed_scenes=failed,
-                                   on_step=on_step, workers=ex.workers)
+                                   on_step=on_step, workers=ex.workers, solvability=report)
     finally:
         bar.close()
     if not keep_staging:

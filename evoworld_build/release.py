@@ -935,6 +935,31 @@ def audit_release(public_dir: Path, private_dir: Path, layout: ShardLayout, root
     return passed, summary
 
 
+def release_solvability(builds: Sequence[SceneBuild], work: Path, *, root_seed: int,
+                        echo: Callable[[str], None] = lambda s: None) -> dict[str, Any]:
+    """The solvability gate and validation tables over every built scene (before the merge).
+
+    Oracle Current State on every retained test episode of every scene and on a paired
+    sample of train and val; the reference agent and the baselines on a paired sample of
+    the test split, fitted on the scenes' public train shards. The scene builds are linked
+    into ``work/scenes`` so that nothing else in the staging folder is read; the run logs
+    (they name true states) stay in ``work``. Raises :class:`AuditError` when the gate fails.
+    """
+    from . import solvability as gate
+
+    scenes = work / "scenes"
+    scenes.mkdir(parents=True, exist_ok=True)
+    for sb in sorted(builds, key=lambda b: b.scene_id):
+        link = scenes / sb.scene_id
+        if not link.exists():
+            link.symlink_to(Path(sb.folder).resolve(), target_is_directory=True)
+    sample = gate.gate_sample_default()
+    rep = gate.validate(scenes, work / "report", split="test", limit=sample, root_seed=root_seed,
+                        oracle_split_limits={"train": sample, "val": sample, "test": None}, echo=echo)
+    gate.require_gate(rep, work / "report")
+    return rep
+
+
 PARTIAL_DONE = "_release_written.json"
 
 
@@ -959,7 +984,8 @@ def _finish(partial: Path, public_dir: Path, private_dir: Path) -> ReleaseResult
 
 def make_release(version: str, out: Path, builds: Sequence[SceneBuild], *, root_seed: int,
                  echo: Callable[[str], None] = lambda s: None, failed_scenes: dict[str, str] | None = None,
-                 on_step: Callable[[str], None] = lambda s: None, workers: int | None = 1) -> ReleaseResult:
+                 on_step: Callable[[str], None] = lambda s: None, workers: int | None = 1,
+                 solvability: dict[str, Any] | None = None) -> ReleaseResult:
     """Audit the built scenes (unless their workers did), exclude failed pair groups, write
     the release into a partial folder, audit it once more at the release level, and move it
     into place. ``failed_scenes`` (scene -> reason) are scenes that could not be built:
@@ -969,7 +995,8 @@ def make_release(version: str, out: Path, builds: Sequence[SceneBuild], *, root_
     when complete, so a killed run leaves no release folder; the next run rewrites the
     partial folder (same bytes) or, when it was complete, just finishes the move.
     ``workers``: processes for the release-level audit of the scene slices (same bytes for
-    any number).
+    any number). ``solvability``: a :func:`release_solvability` report of the built scenes;
+    its aggregates go into the dataset card and the report itself into the private bundle.
     """
     check_version(version)
     check_release_seed(root_seed)
@@ -1053,7 +1080,12 @@ def make_release(version: str, out: Path, builds: Sequence[SceneBuild], *, root_
     file_bytes = {f["path"]: f["bytes"] for f in write_checksums(wpub)}
     parquet_io.atomic_write_text(wpub / "README.md",
                                  dataset_card(version, sizes, sources, audit_doc, [b.scene_id for b in builds],
-                                              file_bytes))
+                                              file_bytes, solvability=solvability))
+    if solvability is not None:
+        from .solvability import format_report
+
+        parquet_io.atomic_write_json(wpriv / "audit" / "solvability.json", solvability)
+        parquet_io.atomic_write_text(wpriv / "audit" / "solvability.md", format_report(solvability))
     cr_path = wpub / "croissant.json"
     parquet_io.atomic_write_json(cr_path, {k: v for k, v in croissant(wpub, version, sizes).items()
                                            if v is not None})

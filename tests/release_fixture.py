@@ -18,13 +18,15 @@ TEST_SEED = 73910028461
 
 
 def build_release(base: Path, version: str = "0.1.0") -> tuple[Path, Path]:
-    """Build the default house (2 query groups per day) and release it under ``base``."""
+    """Build the default house (2 query groups per day) and release it under ``base``, with the
+    solvability gate and tables in its card (as ``make release`` does)."""
     from evoworld_build.cli_release import build_scenes
 
     staging = base / "staging"
     builds = build_scenes([catalog.default_scene_id()], root_seed=TEST_SEED, cache=base / "cache",
                           staging=staging, queries_per_day=2)
-    res = release.make_release(version, base / "out", builds, root_seed=TEST_SEED)
+    report = release.release_solvability(builds, staging / "_solvability", root_seed=TEST_SEED)
+    res = release.make_release(version, base / "out", builds, root_seed=TEST_SEED, solvability=report)
     return res.public_dir, res.private_dir
 
 

@@ -178,3 +178,16 @@ def test_cli_release_verify(built, tmp_path):
     assert res.exit_code == 0, res.output
     assert "verified" in res.output
     shutil.rmtree(tmp_path / "x", ignore_errors=True)
+
+
+@pytest.mark.slow
+def test_card_reports_solvability_and_private_bundle_keeps_the_report(built):
+    pub, priv = built
+    card = (pub / "README.md").read_text()
+    assert "## Solvability and baselines" in card
+    doc = json.loads((priv / "audit" / "solvability.json").read_text())
+    assert doc["gate"]["passed"] and doc["gate"]["episodes"] > 0
+    assert f"solved {doc['gate']['solved']} of {doc['gate']['episodes']}" in card
+    assert "| Last Seen |" in card and "static SR" in card
+    # The report (with per-episode run details) stays private: no public file carries it.
+    assert not list(pub.rglob("solvability*"))
