@@ -8,12 +8,15 @@ cache ("with scene indexes cached"); every timed run gets its own copy of that w
 so each run computes every root-seeded stage (worlds, patrol, episodes), the per-scene
 audits and the merge itself.
 
-    python benchmarks/release_scale.py                         # the full 54 scenes (hours)
+    python benchmarks/release_scale.py --workers 2 --speedup-scenes 6   # 54 scenes on 2 workers; 1 vs 2 on 6
+    python benchmarks/release_scale.py                         # the full 54 scenes with 1 and with 2 workers
     python benchmarks/release_scale.py --scenes 6 --queries-per-day 2 --workers 1,2
     python benchmarks/release_scale.py --executor ray --workers 2
 
 ``--scenes N`` takes N scenes of the manifest spread evenly over it (held-out homes
-included) and extrapolates the wall time to the whole manifest.
+included) and extrapolates the wall time to the whole manifest. ``--speedup-scenes N`` times
+the full scene list once, with the largest worker count, and measures the speed-up between
+the worker counts on N scenes only (so a 2-core machine need not build 54 scenes twice).
 """
 
 from __future__ import annotations
@@ -149,6 +152,9 @@ def main() -> None:
     ap.add_argument("--address", default=None, help="Ray cluster address (with --executor ray).")
     ap.add_argument("--warm-cache", type=Path, default=None,
                     help="Cache holding the seed-independent stages (built if missing; default: a temp folder).")
+    ap.add_argument("--speedup-scenes", type=int, default=None,
+                    help="Run the full list once with the largest --workers count and compare the worker "
+                         "counts on this many scenes (spread over the manifest) instead.")
     ap.add_argument("--keep", action="store_true", help="Keep the run folders (printed).")
     args = ap.parse_args()
 
@@ -161,13 +167,20 @@ def main() -> None:
     print(f"queries per scene-day: {args.queries_per_day or 'manifest default'}; executor {args.executor}")
     t = warm_cache(ids, warm, max(counts), args.queries_per_day)
     print(f"warm cache (scene, scene_index, priors): {t:.0f} s -> {warm}")
-    results = {}
-    for w in counts:
+    plan = [(ids, w) for w in counts]
+    if args.speedup_scenes:
+        sub = pick(all_ids, args.speedup_scenes)
+        plan = [(ids, max(counts))] + [(sub, w) for w in counts]
+    results, speed = {}, {}
+    for k, (run_ids, w) in enumerate(plan):
         ex = (executors.LocalExecutor(w) if args.executor == "local"
               else executors.RayExecutor(workers=w, address=args.address))
-        r = one_run(ids, warm, tmp / f"w{w}", ex, args.queries_per_day)
-        results[w] = r
-        print(f"\n{w} worker(s), {args.executor}:")
+        r = one_run(run_ids, warm, tmp / f"run{k}-w{w}", ex, args.queries_per_day)
+        if not args.speedup_scenes:
+            results[w] = r
+        elif k > 0:
+            speed[w] = r
+        print(f"\n{len(run_ids)} scenes, {w} worker(s), {args.executor}:")
         print(f"  scenes built {r['scenes']} (failed: {r['failed'] or 'none'}); scene-days {r['scene_days']}")
         print(f"  state changes: routine {r['changes']['routine']}, random {r['changes']['random']}, "
               f"static {r['changes']['static']} (dynamic = routine + random = "
@@ -178,14 +191,16 @@ def main() -> None:
         print(f"  peak RSS of the process tree {r['peak_rss_gib']:.2f} GiB")
         print(f"  CPU {r['cpu_s']:.0f} s (driver + finished local workers; Ray workers not counted); "
               f"machine load average at the end {r['load']:.1f} (other users' work slows wall time)")
-        if len(ids) < len(all_ids) and r["scenes"]:
+        if len(run_ids) < len(all_ids) and r["scenes"]:
             per_scene = r["build_s"] / r["scenes"]
             full = per_scene * len(all_ids) + r["release_s"] * len(all_ids) / r["scenes"]
             print(f"  extrapolated to {len(all_ids)} scenes (linear in scenes): {full / 60:.1f} min wall; "
                   f"{r['cpu_s'] * len(all_ids) / r['scenes'] / 60:.1f} CPU-min")
-    if 1 in results and 2 in results:
-        print(f"\nspeed-up 1 -> 2 workers: {results[1]['wall_s'] / results[2]['wall_s']:.2f}x "
-              f"(scene phase {results[1]['build_s'] / results[2]['build_s']:.2f}x)")
+    pair = speed if args.speedup_scenes else results
+    if 1 in pair and 2 in pair:
+        n = pair[2]["scenes"]
+        print(f"\nspeed-up 1 -> 2 workers ({n} scenes): {pair[1]['wall_s'] / pair[2]['wall_s']:.2f}x "
+              f"(scene phase {pair[1]['build_s'] / pair[2]['build_s']:.2f}x)")
     if args.keep:
         print(f"run folders: {tmp}")
     else:
