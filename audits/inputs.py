@@ -165,6 +165,14 @@ class AuditInputs:
     release_manifest: dict[str, Any] | None = None
     private_root: Path | None = None
     notes: list[str] = field(default_factory=list)
+    #: Public Parquet files as read (no provenance columns), by ``PublicFile.rel``: checks that
+    #: scan whole files reuse these instead of reading them again.
+    raw: dict[str, pa.Table] = field(default_factory=dict)
+
+    def raw_table(self, f: PublicFile) -> pa.Table:
+        """The public Parquet file ``f`` as written (read once at load)."""
+        t = self.raw.get(f.rel)
+        return t if t is not None else _read_raw(f.path)
 
     @functools.cached_property
     def joined(self) -> Any:
@@ -236,12 +244,14 @@ def load_build(scene_dir: Path, root_seed: int) -> AuditInputs:
                        found=sorted(p.name for p in scene_dir.iterdir()) if scene_dir.is_dir() else "missing")
         raise AuditError(msg)
     files, pubs, hist, privs = [], [], [], []
+    raw: dict[str, pa.Table] = {}
     for path in sorted((scene_dir / "public").rglob("*.parquet")):
         rel = path.relative_to(scene_dir).as_posix()
         split, family = path.parent.parent.name, path.parent.name
         kind = "history" if family == HISTORY else "episodes"
         files.append(PublicFile(path, rel, kind, split, family))
-        (hist if kind == "history" else pubs).append(_with_provenance(_read_raw(path), rel))
+        raw[rel] = _read_raw(path)
+        (hist if kind == "history" else pubs).append(_with_provenance(raw[rel], rel))
     for path in sorted(p for p in (scene_dir / "public").rglob("*") if p.is_file() and p.suffix != ".parquet"):
         files.append(PublicFile(path, path.relative_to(scene_dir).as_posix(), "other", None, None))
     for path in sorted((scene_dir / "private").rglob("*.parquet")):
@@ -250,7 +260,7 @@ def load_build(scene_dir: Path, root_seed: int) -> AuditInputs:
     scene = SceneData(scene_dir.name, stages / "scene_index" / "index", stages / "worlds", stages / "patrol")
     return AuditInputs(scene_dir, "build", root_seed, _concat(pubs, "episode_public", True),
                        _concat(privs, "episode_private", False), _concat(hist, "observation", True), files,
-                       {scene_dir.name: scene})
+                       {scene_dir.name: scene}, raw=raw)
 
 
 def load_release(release_dir: Path, private_dir: Path | None, root_seed: int) -> AuditInputs:
@@ -261,6 +271,7 @@ def load_release(release_dir: Path, private_dir: Path | None, root_seed: int) ->
                        fix="pass a folder written by `evoworld release`")
         raise AuditError(msg)
     files, pubs, hist = [], [], []
+    raw: dict[str, pa.Table] = {}
     for path in sorted(p for p in release_dir.rglob("*") if p.is_file()):
         rel = path.relative_to(release_dir).as_posix()
         m = RELEASE_SHARD.match(path.name) if rel.startswith("data/") else None
@@ -270,7 +281,8 @@ def load_release(release_dir: Path, private_dir: Path | None, root_seed: int) ->
         config = path.parent.name
         kind = "history" if config == HISTORY else "episodes"
         files.append(PublicFile(path, rel, kind, m["split"], config))
-        (hist if kind == "history" else pubs).append(_with_provenance(_read_raw(path), rel))
+        raw[rel] = _read_raw(path)
+        (hist if kind == "history" else pubs).append(_with_provenance(raw[rel], rel))
     manifest_path = release_dir / "release_manifest.json"
     manifest = parquet_io.read_json(manifest_path) if manifest_path.is_file() else None
     privs, scenes, notes = [], {}, []
@@ -285,7 +297,7 @@ def load_release(release_dir: Path, private_dir: Path | None, root_seed: int) ->
         private_dir = None
     return AuditInputs(release_dir, "release", root_seed, _concat(pubs, "episode_public", True),
                        _concat(privs, "episode_private", False), _concat(hist, "observation", True), files,
-                       scenes, manifest, private_dir, notes)
+                       scenes, manifest, private_dir, notes, raw)
 
 
 def default_private_dir(release_dir: Path) -> Path:

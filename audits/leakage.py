@@ -168,6 +168,11 @@ def _private_hits(name: str, col: pa.ChunkedArray, tokens: set[str], token_array
     exact = pc.is_in(flat, value_set=token_array) if len(token_array) else None
     if exact is not None and pc.any(exact).as_py():
         hits.update((name, s) for s in pc.filter(flat, exact).to_pylist())
+    # Every WORLD_ID match holds one of these literals: a literal scan first, the regex on the rest.
+    lit = pc.or_(pc.match_substring(flat, "w_"), pc.match_substring(flat, "static:hh_"))
+    if not pc.any(lit).as_py():
+        return hits
+    flat = pc.filter(flat, lit)
     maybe = pc.match_substring_regex(flat, WORLD_ID.pattern)
     if pc.any(maybe).as_py():
         hits.update((name, s) for s in pc.filter(flat, maybe).to_pylist() if WORLD_ID.search(s))
@@ -225,7 +230,7 @@ def private_values(inp: AuditInputs) -> list[dict[str, Any]]:
     # 1) Private ids anywhere in public data (exact values, and world ids inside any text).
     for f in inp.files:
         if f.path.suffix == ".parquet":
-            t = pq.read_table(f.path)
+            t = inp.raw_table(f) if f.kind != "other" else pq.read_table(f.path)
             hits = set()
             for name in t.column_names:
                 col = t.column(name)
@@ -268,6 +273,44 @@ def _gain_from_codes(xi: np.ndarray, nx: int, yi: np.ndarray, ny: int, fold: np.
         best = np.where(counts.sum(axis=1) > 0, counts.argmax(axis=1), major)
         gains.append(float(np.mean(best[xi[te]] == yi[te]) - np.mean(yi[te] == major)))
     return float(np.mean(gains)) if gains else 0.0
+
+
+def _permutation_folds(ys: np.ndarray, ny: int, split: list[tuple[np.ndarray, np.ndarray]]) -> list[tuple]:
+    """Per fold of ``split``: what :func:`_gains_of_permutations` reuses for every feature of
+    one label (train and test labels of each of the P permutations ``ys``, their majority
+    label)."""
+    n_p = len(ys)
+    off = np.arange(n_p, dtype=np.int64)[:, None]
+    out = []
+    for tr, te in split:
+        ytr, yte = ys[:, tr], ys[:, te]
+        major = np.bincount((off * ny + ytr).ravel(), minlength=n_p * ny).reshape(n_p, ny).argmax(axis=1)
+        base = np.count_nonzero(yte == major[:, None], axis=1)
+        out.append((tr, te, ytr, yte, major, base))
+    return out
+
+
+def _gains_of_permutations(xi: np.ndarray, nx: int, n_p: int, ny: int, folds: list[tuple]) -> list[float]:
+    """``[_gain_from_codes(xi, nx, y, ny, split) for y in ys]`` for the P permuted label codes
+    ``ys`` of the chance null (``folds = _permutation_folds(ys, ny, split)``), with one count
+    table for all P.
+
+    Each step is the one :func:`_gain_from_codes` takes, per permutation (first maxima, the
+    same means), so the gains are the same floats.
+    """
+    off = np.arange(n_p, dtype=np.int64)[:, None]
+    per_fold = []
+    for tr, te, ytr, yte, major, base in folds:
+        counts = np.bincount(((off * nx + xi[tr][None, :]) * ny + ytr).ravel(),
+                             minlength=n_p * nx * ny).reshape(n_p, nx, ny)
+        best = np.where(counts.sum(axis=2) > 0, counts.argmax(axis=2), major[:, None])
+        hit = np.count_nonzero(best[:, xi[te]] == yte, axis=1)
+        # np.mean of a bool array is its exact count over its length, in float64.
+        n_te = np.float64(len(te))
+        per_fold.append([float(np.float64(h) / n_te - np.float64(b) / n_te) for h, b in zip(hit, base, strict=True)])
+    if not per_fold:
+        return [0.0] * n_p
+    return [float(np.mean([g[p] for g in per_fold])) for p in range(n_p)]
 
 
 def _fold_split(fold: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -372,6 +415,8 @@ def answer_correlation(inp: AuditInputs) -> list[dict[str, Any]]:
         perms = _null_permutations(y, q_index, len(q_codes), n_perm, g)
         # y[p] has y's label set, so its codes are yi[p]: code the labels once.
         yi, ny = _codes(y)
+        ys = np.stack([yi[p] for p in perms]) if perms else np.zeros((0, len(yi)), dtype=np.int64)
+        null_folds = _permutation_folds(ys, ny, split)
         for fname in sorted(feats):
             if fname in ("file_name", "file_size") and tname != "world_variant":
                 # One file per (split, protocol): a file's answers may legitimately differ in
@@ -379,7 +424,7 @@ def answer_correlation(inp: AuditInputs) -> list[dict[str, Any]]:
                 continue
             xi, nx = feat_codes[fname]
             gain = _gain_from_codes(xi, nx, yi, ny, split)
-            null = max(_gain_from_codes(xi, nx, yi[p], ny, split) for p in perms)
+            null = max(_gains_of_permutations(xi, nx, len(ys), ny, null_folds))
             thr = max(min_gain, null + margin, small_sample)
             ok = gain <= thr
             summary.append(row(FAMILY, "answer_correlation", ok, value=gain, threshold=thr,
@@ -494,31 +539,22 @@ def _derivable_hits(ids: _GroupIds, n_idx: int, q: set[str], pg: set[str], ep: s
         return
     n_b = ID_HEX // 2
     kq, kg, ke = _digest_keys(q, "q_"), _digest_keys(pg, "pg_"), _digest_keys(ep, "ep_")
-    inner, outer = ids.keyed.inner, ids.keyed.outer
-    pre_q, pre_g, pre_e = ids.pre["query"], ids.pre["group"], ids.pre["episode"]
-    suf_g, suf_e = ids.suf_g, ids.suf_e
+    icopy, ocopy = ids.keyed.inner.copy, ids.keyed.outer.copy
+    # Per query index, the ids in the order the check tests them: (what, family, variant,
+    # message prefix, message suffix, the public digests of that kind).
+    tails = [("query", -1, -1, ids.pre["query"], b"", kq)]
+    for f in range(n_f):
+        tails.append(("group", f, -1, ids.pre["group"], ids.suf_g[f], kg))
+        tails.extend(("episode", f, k, ids.pre["episode"], se, ke) for k, se in enumerate(ids.suf_e[f]))
     for i in range(n_idx):
         ib = _payload(i)
-        h = inner.copy()
-        h.update(pre_q + ib)
-        o = outer.copy()
-        o.update(h.digest())
-        if (d := o.digest()[:n_b]) in kq:
-            yield i, "query", -1, -1, kq[d]
-        for f in range(n_f):
-            h = inner.copy()
-            h.update(pre_g + ib + suf_g[f])
-            o = outer.copy()
+        for kind, f, k, pre, suf, keys in tails:
+            h = icopy()
+            h.update(pre + ib + suf)
+            o = ocopy()
             o.update(h.digest())
-            if (d := o.digest()[:n_b]) in kg:
-                yield i, "group", f, -1, kg[d]
-            for k, se in enumerate(suf_e[f]):
-                h = inner.copy()
-                h.update(pre_e + ib + se)
-                o = outer.copy()
-                o.update(h.digest())
-                if (d := o.digest()[:n_b]) in ke:
-                    yield i, "episode", f, k, ke[d]
+            if (d := o.digest()[:n_b]) in keys:
+                yield i, kind, f, k, keys[d]
 
 
 def ids_not_public_derivable(inp: AuditInputs) -> list[dict[str, Any]]:
@@ -652,20 +688,57 @@ def _canon(v: Any) -> Any:
     return v
 
 
+def _array_keys(values: list) -> list | None:
+    """Keys equal exactly where ``repr(_canon(v))`` is equal, for a column whose values are all
+    None or all None / 1-D float arrays or all None / 1-D arrays of strings (what pandas gives
+    for an Arrow list column); None for any other column.
+
+    Float arrays key by their float64 bits with every NaN made one NaN (``repr`` tells every
+    float apart, -0.0 from 0.0 included, and NaN canonicalises to None); string arrays by the
+    tuple of their strings.
+    """
+    kind = None
+    for v in values:
+        if v is None:
+            continue
+        if type(v) is not np.ndarray or v.ndim != 1:
+            return None
+        k = "f" if v.dtype.kind == "f" else "t" if v.dtype == object else None
+        if k is None or kind not in (None, k):
+            return None
+        kind = k
+    keys: list = []
+    for v in values:
+        if v is None:
+            keys.append(("s", None))
+        elif kind == "f":
+            x = v.astype(np.float64)
+            keys.append(("a", np.where(np.isnan(x), np.nan, x).tobytes()))
+        else:
+            t = tuple(v.tolist())
+            if not all(type(x) is str for x in t):
+                return None
+            keys.append(("a", t))
+    return keys
+
+
 def _canon_codes(values: list) -> np.ndarray:
     """(n,) int codes with equal codes exactly where ``repr(_canon(v))`` is equal.
 
     Strings and None code by value; floats by their bits (``repr`` tells every float apart,
-    -0.0 from 0.0 included; NaN canonicalises to None); anything else by its canonical repr.
+    -0.0 from 0.0 included; NaN canonicalises to None); list columns by :func:`_array_keys`;
+    anything else by its canonical repr.
     """
-    keys = []
-    for v in values:
-        if v is None or type(v) is str:
-            keys.append(("s", v))
-        elif type(v) is float:
-            keys.append(("s", None) if math.isnan(v) else ("f", v, math.copysign(1.0, v)))
-        else:
-            keys.append(("r", repr(_canon(v))))
+    keys = _array_keys(values)
+    if keys is None:
+        keys = []
+        for v in values:
+            if v is None or type(v) is str:
+                keys.append(("s", v))
+            elif type(v) is float:
+                keys.append(("s", None) if math.isnan(v) else ("f", v, math.copysign(1.0, v)))
+            else:
+                keys.append(("r", repr(_canon(v))))
     codes: dict[Any, int] = {}
     out = np.empty(len(keys), dtype=np.int64)
     for k, key in enumerate(keys):
@@ -758,6 +831,20 @@ def goals_reachable(inp: AuditInputs) -> list[dict[str, Any]]:
     return episode_rows(FAMILY, "goals_reachable", inp.column("episode_id"), ok, details=details)
 
 
+def _pose_matrix(col: pa.ChunkedArray) -> np.ndarray:
+    """(n, 5) ``np.asarray(col.to_pylist(), float).reshape(-1, 5)``, flattened by Arrow when every
+    pose is a non-null list of 5 numbers (else the list path, which raises as it would)."""
+    arr = col.combine_chunks() if isinstance(col, pa.ChunkedArray) else col
+    if (pa.types.is_list(arr.type) or pa.types.is_large_list(arr.type) or pa.types.is_fixed_size_list(arr.type)) \
+            and arr.null_count == 0 and (
+            pa.types.is_floating(arr.type.value_type) or pa.types.is_integer(arr.type.value_type)):
+        lengths = pc.list_value_length(arr).to_numpy(zero_copy_only=False)
+        values = pc.list_flatten(arr)
+        if values.null_count == 0 and bool(np.all(lengths == 5)):
+            return values.to_numpy(zero_copy_only=False).astype(np.float64).reshape(-1, 5)
+    return np.asarray(col.to_pylist(), float).reshape(-1, 5)
+
+
 def patrol_independent_of_hidden_state(inp: AuditInputs) -> list[dict[str, Any]]:
     if (r := _needs_private(inp, "patrol_independent_of_hidden_state")) is not None:
         return r
@@ -778,7 +865,7 @@ def patrol_independent_of_hidden_state(inp: AuditInputs) -> list[dict[str, Any]]
             views = {(t, pmap.viewpoint_ids[s]) for r_ in routes for s, t in zip(r_.stops, r_.t_view, strict=True)}
             view_at: dict[float, str] = {t: vp for t, vp in views}
             lt = log["t"].to_numpy(zero_copy_only=False)
-            lp = np.asarray(log["camera_pose"].to_pylist(), float).reshape(-1, 5)
+            lp = _pose_matrix(log["camera_pose"])
             times, first_row = np.unique(lt, return_index=True)
             # Each logged view (distinct time) must be a re-derived view with the same pose:
             # np.allclose(route pose, logged pose, atol=1e-5) for all views at once.

@@ -665,6 +665,39 @@ def _first_per_episode(mask: np.ndarray, episode: np.ndarray) -> dict[int, int]:
     return dict(zip(eps.tolist(), hit[first].tolist(), strict=True))
 
 
+def concat_ranges(starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
+    """(sum(ends - starts),) int64: ``np.concatenate([np.arange(a, b) for a, b in zip(starts, ends)])``
+    without the Python loop (empty ranges, ``b <= a``, contribute nothing)."""
+    starts = np.asarray(starts, dtype=np.int64)
+    lengths = np.maximum(np.asarray(ends, dtype=np.int64) - starts, 0)
+    total = int(lengths.sum())
+    if total == 0:
+        return np.zeros(0, dtype=np.int64)
+    # Entry m of range r is starts[r] + (m - first entry of range r).
+    first = np.cumsum(lengths) - lengths
+    return np.repeat(starts - first, lengths) + np.arange(total, dtype=np.int64)
+
+
+def objects_differ(a_col: Any, a_rows: np.ndarray, b_col: Any, b_rows: np.ndarray, a_obj: np.ndarray,
+                   b_obj: np.ndarray) -> np.ndarray:
+    """(m,) bool ``a_obj[a_rows] != b_obj[b_rows]`` (Python equality of the values; None equals None
+    only), computed by Arrow on the columns ``a_col``/``b_col`` when their types compare, else on
+    the object arrays."""
+    import pyarrow as pa
+    import pyarrow.compute as pc
+
+    try:
+        a = a_col.take(pa.array(a_rows, pa.int64()))
+        b = b_col.take(pa.array(b_rows, pa.int64()))
+        if a.type != b.type or not (pa.types.is_string(a.type) or pa.types.is_large_string(a.type)):
+            raise TypeError(a.type)
+        ne = pc.fill_null(pc.not_equal(a, b), False)
+        one_null = pc.xor(pc.is_null(a), pc.is_null(b))
+        return np.asarray(pc.or_(ne, one_null).to_numpy(zero_copy_only=False), dtype=bool)
+    except (TypeError, pa.ArrowException):
+        return a_obj[a_rows] != b_obj[b_rows]
+
+
 def observations_agree_with_world(inp: AuditInputs) -> list[dict[str, Any]]:
     if (r := _needs_private(inp, "observations_agree_with_world")) is not None:
         return r
@@ -674,6 +707,7 @@ def observations_agree_with_world(inp: AuditInputs) -> list[dict[str, Any]]:
     h_t = hist["t"].to_numpy(zero_copy_only=False)
     cols = ("object_id", "state_id", "outcome")
     h_cols = {c: hist[c].to_numpy(zero_copy_only=False).astype(object) for c in cols}
+    h_arrow = {c: hist[c].combine_chunks() for c in cols}  # one chunk: fast random takes
     objs = inp.column("object_id")
     details: dict[int, str | None] = {}
     for scene, variant, rows in _world_groups(inp):
@@ -688,20 +722,17 @@ def observations_agree_with_world(inp: AuditInputs) -> list[dict[str, Any]]:
         tl = sd.timelines[variant]
         obj_of = tl.objects.index_of()
         # The group's flat history entries, in episode then list order.
-        flat = np.concatenate([np.arange(eh.offsets[i], eh.offsets[i + 1]) for i in rows]) if len(rows) else \
-            np.zeros(0, np.int64)
-        flat = flat.astype(np.int64)
+        flat = concat_ranges(eh.offsets[rows], eh.offsets[rows + 1])
         ids, ep = eh.ids[flat], eh.episode[flat]
         k = lookup(log["evidence_id"].to_pylist(), ids)
         h = eh.rows[flat]
-        n = len(flat)
-        problems: list[list[str]] = [[] for _ in range(n)]
+        problems: dict[int, list[str]] = defaultdict(list)  # flat entry -> its problems (few)
         missing = k < 0
         for m in np.flatnonzero(missing):
             problems[m].append(f"evidence {ids[m]} is not in the {variant} world's observation log")
         both = np.flatnonzero(~missing & (h >= 0))
         kb, hb = k[both], h[both]
-        mism = {c: h_cols[c][hb] != l_cols[c][kb] for c in cols}
+        mism = {c: objects_differ(h_arrow[c], hb, log[c].combine_chunks(), kb, h_cols[c], l_cols[c]) for c in cols}
         t_mism = h_t[hb] != l_t[kb]
         for q in np.flatnonzero(np.logical_or.reduce([*mism.values(), t_mism])) if len(both) else []:
             m, hh, kk = both[q], hb[q], kb[q]
@@ -731,7 +762,7 @@ def observations_agree_with_world(inp: AuditInputs) -> list[dict[str, Any]]:
                     problems[m].append(f"evidence {ids[m]}: a seen report at the true state with zero visible "
                                        "fraction")
         bad_eps: dict[int, list[str]] = {}
-        for m in (m for m in range(n) if problems[m]):
+        for m in sorted(problems):
             bad_eps.setdefault(int(ep[m]), []).extend(problems[m])
         for i in rows:
             p = bad_eps.get(int(i))
@@ -771,8 +802,9 @@ def _activity_room(inp: AuditInputs, lo: int, hi: int) -> str | None:
     from evoworld_build.tasks import room_of
 
     eh = inp.episode_history
-    regions = inp.history["region_id"].to_pylist() if "region_id" in inp.history.column_names else []
-    outcome = inp.history["outcome"].to_pylist()
+    regions, outcome = _cached(inp, "_history_region_outcome", lambda: (
+        inp.history["region_id"].to_pylist() if "region_id" in inp.history.column_names else [],
+        inp.history["outcome"].to_pylist()))
     for x in eh.rows[lo:hi]:
         if x >= 0 and outcome[x] == "activity":
             return room_of(regions[x])
@@ -961,6 +993,9 @@ def budget_permits_search(inp: AuditInputs) -> list[dict[str, Any]]:
                         details=details, values=values, threshold=0.0)
 
 
+VP_COLS = ["x", "y", "z", "yaw", "pitch"]
+
+
 def goal_completeness(inp: AuditInputs) -> list[dict[str, Any]]:
     """Every success viewpoint of the true slot is a valid viewpoint, and no other."""
     if (r := _needs_private(inp, "goal_completeness")) is not None:
@@ -983,8 +1018,17 @@ def goal_completeness(inp: AuditInputs) -> list[dict[str, Any]]:
         if (scene, s) not in wanted:
             ids = sd.index.success_viewpoints(sd.index.slots.slot_id.iloc[s])
             if scene not in tables:
-                tables[scene] = sd.index.viewpoints.set_index("viewpoint_id")
-            want = tables[scene].loc[ids, ["x", "y", "z", "yaw", "pitch"]].to_numpy(float) if ids else np.zeros((0, 5))
+                vt = sd.index.viewpoints.set_index("viewpoint_id")
+                tables[scene] = (vt, vt[VP_COLS].to_numpy(float) if vt.index.is_unique else None)
+            vt, poses = tables[scene]
+            # Row positions instead of one .loc per slot (.loc, which raises on an unknown id, if any is).
+            pos = vt.index.get_indexer(ids) if ids and poses is not None else None
+            if not ids:
+                want = np.zeros((0, 5))
+            elif pos is not None and (pos >= 0).all():
+                want = poses[pos]
+            else:
+                want = vt.loc[ids, VP_COLS].to_numpy(float)
             wanted[(scene, s)] = key(want)
         want_key, got = wanted[(scene, s)], _viewpoint_array(vps)
         memo = (scene, s, got.shape[0], got.tobytes())

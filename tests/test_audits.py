@@ -105,6 +105,85 @@ def test_canonical_codes_follow_repr():
             assert (codes[a] == codes[b]) == (reprs[a] == reprs[b]), (vals[a], vals[b])
 
 
+def test_canonical_codes_of_array_columns_follow_repr():
+    """The fast keys of list columns (as pandas gives them) split values as repr does."""
+    nan = float("nan")
+    other_nan = np.array([0x7FF8000000000001, 0x3FF0000000000000], dtype=np.uint64).view(np.float64)
+    floats = [np.array([1.0, 2.0]), np.array([1.0, 2.0]), np.array([-0.0, 2.0]), np.array([0.0, 2.0]),
+              np.array([nan, 1.0]), other_nan, np.array([]), None, np.array([], dtype=np.float32),
+              np.array([1.0, 2.0], dtype=np.float32), np.array([1.0])]
+    strings = [np.array(["a", "unknown"], dtype=object), np.array(["a", "unknown"], dtype=object),
+               np.array(["unknown", "a"], dtype=object), np.array([], dtype=object), None,
+               np.array(["None"], dtype=object)]
+    mixed = [np.array(["a"], dtype=object), np.array([1.0]), None]  # not one kind: the repr path
+    for vals in (floats, strings, mixed, [None, None]):
+        codes = leakage._canon_codes(vals)
+        reprs = [repr(leakage._canon(v)) for v in vals]
+        for a in range(len(vals)):
+            for b in range(len(vals)):
+                assert (codes[a] == codes[b]) == (reprs[a] == reprs[b]), (vals[a], vals[b])
+    assert leakage._array_keys(floats) is not None and leakage._array_keys(strings) is not None
+    assert leakage._array_keys(mixed) is None
+
+
+def test_concat_ranges_and_objects_differ():
+    import pyarrow as pa
+
+    starts, ends = np.array([3, 0, 7, 7, 2]), np.array([5, 0, 7, 9, 1])
+    want = np.concatenate([np.arange(a, b) for a, b in zip(starts, ends, strict=True)])
+    assert validity.concat_ranges(starts, ends).tolist() == want.tolist()
+    assert validity.concat_ranges(np.array([], int), np.array([], int)).tolist() == []
+    a_vals, b_vals = ["x", None, "y", None, "z"], ["x", None, None, "y", "w"]
+    a_rows, b_rows = np.array([0, 1, 2, 3, 4, 0]), np.array([0, 1, 2, 3, 4, 4])
+    a_obj, b_obj = np.array(a_vals, dtype=object), np.array(b_vals, dtype=object)
+    want = (a_obj[a_rows] != b_obj[b_rows]).tolist()
+    assert want == [False, False, True, True, True, True]
+    for a_col, b_col in ((pa.chunked_array([a_vals[:2], a_vals[2:]]), pa.array(b_vals)),  # Arrow path
+                         (pa.array([1, 2, 3, 4, 5]), pa.array(b_vals))):  # types differ: the object path
+        got = validity.objects_differ(a_col, a_rows, b_col, b_rows, a_obj, b_obj)
+        assert got.tolist() == want
+
+
+def test_pose_matrix_equals_the_list_path():
+    import pyarrow as pa
+
+    col = pa.chunked_array([[[1.0, 2, 3, 4, 5]], [[6.0, 7, 8, 9, 0.5], [1, 1, 1, 1, 1]]])
+    assert np.array_equal(leakage._pose_matrix(col), np.asarray(col.to_pylist(), float).reshape(-1, 5))
+    fixed = pa.chunked_array([pa.array(col.to_pylist(), pa.list_(pa.float64(), 5)).slice(1)])  # as the logs store it
+    assert np.array_equal(leakage._pose_matrix(fixed), np.asarray(fixed.to_pylist(), float).reshape(-1, 5))
+    with pytest.raises(ValueError):
+        leakage._pose_matrix(pa.chunked_array([[[1.0, 2, 3, 4, 5], [1.0, 2]]]))  # ragged: raises as before
+
+
+def test_fast_derivable_hits_equal_the_slow_path():
+    """Planted ids (recomputed under the secret) are found by the inlined HMAC loop exactly as
+    by seeding.opaque_id, in the same order."""
+    secret = seeding.id_secret(20260101)
+    fams = ["N1", "P"]
+    fast = leakage._GroupIds(leakage._keyed_hex(secret), secret, "scene-a", "hh_1", fams)
+    slow = leakage._SlowGroupIds(fast.keyed, secret, "scene-a", "hh_1", fams)
+    q = {slow.query(3), "q_0000000000000000"}
+    pg = {slow.group(5, 1), "pg_zz"}
+    ep = {slow.episode(3, 0, 2), slow.episode(9, 1, 0)}
+    got = list(leakage._derivable_hits(fast, 12, q, pg, ep))
+    assert got == list(leakage._derivable_hits(slow, 12, q, pg, ep))
+    assert [(i, kind) for i, kind, *_ in got] == [(3, "query"), (3, "episode"), (5, "group"), (9, "episode")]
+
+
+def test_permutation_gains_equal_one_gain_per_permutation():
+    """The batched chance null gives _gain_from_codes' floats, ties and a one-fold split included."""
+    g = seeding.rng(5, "test-null-gains")
+    n = 500
+    xi, yi = g.integers(0, 7, n), g.integers(0, 4, n)
+    xi[:50] = 6  # a rare feature value: some tables have empty rows
+    ys = np.stack([yi[g.permutation(n)] for _ in range(9)])
+    for fold in (g.integers(0, 2, n), np.zeros(n, dtype=np.int64)):
+        split = leakage._fold_split(fold)
+        want = [leakage._gain_from_codes(xi, 7, y, 4, split) for y in ys]
+        folds = leakage._permutation_folds(ys, 4, split)
+        assert leakage._gains_of_permutations(xi, 7, len(ys), 4, folds) == want
+
+
 def test_unknown_check_is_refused(tmp_path):
     from evoworld_build.errors import AuditError
 
