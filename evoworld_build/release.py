@@ -339,8 +339,9 @@ def _kept(table: pa.Table, excluded: pa.Array) -> pa.Table:
     return table.filter(pc.invert(pc.is_in(table["episode_id"], value_set=excluded)))
 
 
-def _scene_plan(sb: SceneBuild, excluded: set[str]) -> dict[tuple[str, str], int]:
-    """Rows one scene contributes per (config, split) after exclusions (history included)."""
+def _scene_plan(sb: SceneBuild, excluded: set[str], evidence: dict[str, pa.Array] | None = None) -> dict[tuple[str, str], int]:
+    """Rows one scene contributes per (config, split) after exclusions (history included).
+    ``evidence``: the scene's :func:`_scene_evidence` when already computed."""
     ex = pa.array(sorted(excluded), pa.string())
     counts: dict[tuple[str, str], int] = {}
     for (fam, split), paths in sorted(_scene_files(sb, "public").items()):
@@ -349,7 +350,7 @@ def _scene_plan(sb: SceneBuild, excluded: set[str]) -> dict[tuple[str, str], int
         n = _kept(_read_parts(paths, "episode_public", ["episode_id"]), ex).num_rows
         if n:
             counts[(fam, split)] = n
-    for split, keep in _scene_evidence(sb, ex).items():
+    for split, keep in (_scene_evidence(sb, ex) if evidence is None else evidence).items():
         paths = _scene_files(sb, "public").get((HISTORY, split), [])
         if paths:
             ids = _read_parts(paths, "observation", ["evidence_id"])["evidence_id"]
@@ -392,7 +393,10 @@ def write_shards(public_dir: Path, private_dir: Path, builds: Sequence[SceneBuil
     """
     scenes = sorted(builds, key=lambda b: b.scene_id)
     ex = pa.array(sorted(excluded), pa.string())
-    plans = {sb.scene_id: _scene_plan(sb, excluded) for sb in scenes}
+    # Evidence ids each scene's kept episodes reference, per split: read once, used by the
+    # plan and by every history split (a few MB per scene).
+    evidence = {sb.scene_id: _scene_evidence(sb, ex) for sb in scenes}
+    plans = {sb.scene_id: _scene_plan(sb, excluded, evidence[sb.scene_id]) for sb in scenes}
     keys = sorted({k for p in plans.values() for k in p}, key=lambda k: (k[0] == HISTORY, k))
     sizes: dict[str, dict[str, int]] = {}
     chunks: dict[str, list[Chunk]] = {sb.scene_id: [] for sb in scenes}
@@ -411,7 +415,8 @@ def write_shards(public_dir: Path, private_dir: Path, builds: Sequence[SceneBuil
                 if not plans[sb.scene_id].get((fam, split)):
                     continue
                 before = [len(s.chunks) for s in streams]
-                for stream, table in zip(streams, _scene_rows(sb, fam, split, ex, root_seed), strict=True):
+                rows = _scene_rows(sb, fam, split, ex, root_seed, evidence[sb.scene_id])
+                for stream, table in zip(streams, rows, strict=True):
                     stream.write(table)
                 for stream, b in zip(streams, before, strict=True):
                     chunks[sb.scene_id].extend(stream.chunks[b:])
@@ -425,11 +430,12 @@ def write_shards(public_dir: Path, private_dir: Path, builds: Sequence[SceneBuil
     return ShardLayout(sizes, chunks)
 
 
-def _scene_rows(sb: SceneBuild, fam: str, split: str, ex: pa.Array, root_seed: int) -> list[pa.Table]:
+def _scene_rows(sb: SceneBuild, fam: str, split: str, ex: pa.Array, root_seed: int,
+                evidence: dict[str, pa.Array]) -> list[pa.Table]:
     """One scene's release rows of (config, split): [public, private] or [history]."""
     files = _scene_files(sb, "public")
     if fam == HISTORY:
-        keep = _scene_evidence(sb, ex)[split]
+        keep = evidence[split]
         hist = _read_parts(files[(HISTORY, split)], "observation")
         hist = hist.filter(pc.is_in(hist["evidence_id"], value_set=keep))
         return [_permuted(hist, "evidence_id", root_seed, HISTORY, split, sb.scene_id)]
