@@ -33,9 +33,14 @@ Speed (issue 10): a full-size scene has ~28k episodes and ~400k history referenc
 checks never loop over ``DataFrame.iterrows``. Per-episode values come from cached column
 lists and flattened history references (:class:`audits.inputs.EpisodeHistory`); world
 states at many times come from one ``searchsorted`` per object (:func:`slots_at`); occupancy
-conflicts are computed once per distinct world state; and every start-to-goal geodesic comes
-from one Dijkstra field per distinct start cell (:func:`geodesic_table`), computed exactly as
-:meth:`evoworld_build.navgrid.NavGrid.geodesic_many` computes it, so values are identical.
+conflicts are computed once per distinct world state; and the start-to-goal geodesics
+(:func:`geodesic_table`) come from Dijkstra fields run from the goal side, since a full-size
+scene has ~4k distinct start cells but only ~200 target cells and ~200 valid-viewpoint sets:
+one field per target cell (:func:`pair_geodesics`) and one per viewpoint set, seeded at a
+virtual node joined to the set's cells (:func:`nearest_geodesics`). The navigation graph is
+undirected, so the values are those of :meth:`evoworld_build.navgrid.NavGrid.geodesic_many`
+up to floating-point summation order (< 1e-12 m observed; GEODESIC_EPS_M bounds it where a
+check compares at a threshold).
 """
 
 from __future__ import annotations
@@ -61,6 +66,11 @@ PATH_TOL_M = 0.01
 POSE_TOL = 1e-6
 #: Dijkstra sources per batched call (memory: this many float64 fields of the nav grid).
 GEODESIC_BATCH = 64
+#: Bound (m) on how far a recomputed geodesic may differ from ``NavGrid.geodesic_many``'s
+#: (fields run from the goal side add the same edges in another order: < 1e-12 m observed).
+#: It equals the slack of the environment's success test (env.py: ``d <= radius + 1e-9``),
+#: so ``not_solved_at_start`` calls an episode solved exactly when the env would.
+GEODESIC_EPS_M = 1e-9
 
 
 # ---------------------------------------------------------------------------------------
@@ -498,17 +508,39 @@ def _snap_nodes(nav, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return nodes, centres
 
 
-def geodesics_from_starts(nav, a_xy: np.ndarray, b_xy: np.ndarray, b_start: np.ndarray) -> np.ndarray:
+def pair_geodesics(nav, a_xy: np.ndarray, b_xy: np.ndarray, b_start: np.ndarray, *,
+                   sources: str = "auto") -> np.ndarray:
     """(p,) geodesic metres from start ``a_xy[b_start[q]]`` to point ``b_xy[q]``.
 
-    Equal to ``nav.geodesic_many(a_xy[b_start[q]], b_xy[q])`` element for element (tested):
-    the segment to the start's snapped cell, plus the Dijkstra distance between the cells,
-    plus the segment to the point's snapped cell, added in that order; inf when either end
-    cannot snap or the cells are not connected. One Dijkstra field per distinct start cell,
-    run in batches of GEODESIC_BATCH sources, instead of one per call.
+    The segment to the start's snapped cell, plus the Dijkstra distance between the cells,
+    plus the segment to the point's snapped cell, added in that order (as
+    ``NavGrid.geodesic_many`` adds them); inf when either end cannot snap or the cells are
+    not connected. One Dijkstra field per distinct cell of one side, in batches of
+    GEODESIC_BATCH sources, instead of one per call.
+
+    Parameters
+    ----------
+    nav : NavGrid
+        The scene's navigation grid (its graph is undirected, so cell distances are symmetric).
+    a_xy : (s, 2) float
+        Start points (m).
+    b_xy : (p, 2) float
+        Goal points (m): targets' floor anchors, valid viewpoints.
+    b_start : (p,) int
+        Row of ``a_xy`` each goal point is measured from.
+    sources : {"auto", "start", "goal"}
+        Side whose distinct cells seed the Dijkstra fields. ``"start"`` gives
+        ``nav.geodesic_many(a_xy[b_start[q]], b_xy[q])`` bit for bit (tested); ``"goal"``
+        runs the fields from the goal cells instead: a full-size scene's episodes have ~4k
+        distinct start cells but only ~200 distinct target cells, so it runs ~20x fewer
+        Dijkstras. Only the summation order inside Dijkstra differs (values agree within
+        ~1e-13 m, tested within GEODESIC_EPS_M). ``"auto"`` picks the side with fewer
+        distinct cells.
     """
     from scipy.sparse.csgraph import dijkstra
 
+    if sources not in ("auto", "start", "goal"):
+        raise ValueError(f"sources must be 'auto', 'start' or 'goal', not {sources!r}")
     a_xy = np.asarray(a_xy, dtype=np.float64).reshape(-1, 2)
     b_xy = np.asarray(b_xy, dtype=np.float64).reshape(-1, 2)
     b_start = np.asarray(b_start, dtype=np.int64)
@@ -521,20 +553,95 @@ def geodesics_from_starts(nav, a_xy: np.ndarray, b_xy: np.ndarray, b_start: np.n
     a_seg = np.array([np.linalg.norm(a_xy[k] - a_centre[k]) for k in range(len(a_xy))])
     b_node, b_centre = _snap_nodes(nav, b_xy)
     b_seg = np.linalg.norm(b_xy - b_centre, axis=1)
-    src = a_node[b_start]
-    todo = np.flatnonzero((src >= 0) & (b_node >= 0))
+    start_node = a_node[b_start]
+    todo = np.flatnonzero((start_node >= 0) & (b_node >= 0))
     if not len(todo):
         return out
+    if sources == "auto":
+        n_goal, n_start = len(np.unique(b_node[todo])), len(np.unique(start_node[todo]))
+        sources = "goal" if n_goal < n_start else "start"
+    src, dst = (start_node, b_node) if sources == "start" else (b_node, start_node)
     todo = todo[np.argsort(src[todo], kind="stable")]
-    sources = np.unique(src[todo])
-    for b0 in range(0, len(sources), GEODESIC_BATCH):
-        batch = sources[b0:b0 + GEODESIC_BATCH]
+    seeds = np.unique(src[todo])
+    for b0 in range(0, len(seeds), GEODESIC_BATCH):
+        batch = seeds[b0:b0 + GEODESIC_BATCH]
         fields = np.atleast_2d(dijkstra(nav._graph, directed=False, indices=batch))
         lo = np.searchsorted(src[todo], batch[0], side="left")
         hi = np.searchsorted(src[todo], batch[-1], side="right")
         q = todo[lo:hi]
         row_of = np.searchsorted(batch, src[q])
-        out[q] = a_seg[b_start[q]] + fields[row_of, b_node[q]] + b_seg[q]
+        out[q] = a_seg[b_start[q]] + fields[row_of, dst[q]] + b_seg[q]
+    return out
+
+
+def geodesics_from_starts(nav, a_xy: np.ndarray, b_xy: np.ndarray, b_start: np.ndarray) -> np.ndarray:
+    """:func:`pair_geodesics` with the fields run from the start cells: equal to
+    ``nav.geodesic_many(a_xy[b_start[q]], b_xy[q])`` element for element (the reference)."""
+    return pair_geodesics(nav, a_xy, b_xy, b_start, sources="start")
+
+
+#: Added to the edges from a viewpoint set's virtual source (m) so none weighs 0 (a viewpoint
+#: on its cell centre), then subtracted: it moves the result by ~1e-16 m, not a tolerance.
+_SOURCE_EDGE_OFFSET_M = 1.0
+
+
+def nearest_geodesics(nav, a_xy: np.ndarray, sets: list[np.ndarray], a_set: np.ndarray) -> np.ndarray:
+    """(s,) geodesic metres from start ``a_xy[k]`` to the nearest point of ``sets[a_set[k]]``.
+
+    Equal, within GEODESIC_EPS_M, to ``nav.geodesic_many(a_xy[k], sets[a_set[k]]).min()``
+    (tested); inf when ``a_set[k] < 0``, the start cannot snap or no point is reachable.
+    Episodes of one target slot share its valid viewpoints, so a scene has a few hundred
+    viewpoint sets for ~28k episodes: each set gets a virtual source node joined to its
+    points' snapped cells by their straight segments, and one Dijkstra per set (directed, on
+    the symmetrised graph, so no path runs through a virtual node) gives
+    ``min_v (segment_v + cells(v, x))`` at every cell ``x``.
+
+    Parameters
+    ----------
+    nav : NavGrid
+    a_xy : (s, 2) float
+        Start points (m).
+    sets : list of (m_j, 2) float
+        Goal point sets (m), e.g. an episode's valid viewpoints.
+    a_set : (s,) int
+        Index into ``sets`` of each start's set, -1 for none.
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import dijkstra
+
+    a_xy = np.asarray(a_xy, dtype=np.float64).reshape(-1, 2)
+    a_set = np.asarray(a_set, dtype=np.int64)
+    out = np.full(len(a_xy), np.inf)
+    a_node, a_centre = _snap_nodes(nav, a_xy)
+    a_seg = np.array([np.linalg.norm(a_xy[k] - a_centre[k]) for k in range(len(a_xy))])
+    todo = np.flatnonzero((a_node >= 0) & (a_set >= 0))
+    if not len(todo) or not sets:
+        return out
+    pts = np.concatenate([np.asarray(v, dtype=np.float64).reshape(-1, 2) for v in sets])
+    owner = np.repeat(np.arange(len(sets)), [len(np.asarray(v).reshape(-1, 2)) for v in sets])
+    p_node, p_centre = _snap_nodes(nav, pts)
+    p_seg = np.linalg.norm(pts - p_centre, axis=1)
+    ok = p_node >= 0
+    g = nav._graph  # built by _snap_nodes (a start snapped)
+    n = g.shape[0]
+    sym = g.maximum(g.T).tocoo()  # every edge both ways: directed Dijkstra = undirected
+    # One edge per (set, cell): the shortest segment of the set's points in that cell.
+    key = owner[ok] * n + p_node[ok]
+    order = np.lexsort((p_seg[ok], key))
+    first = np.unique(key[order], return_index=True)[1]
+    pick = np.flatnonzero(ok)[order[first]]
+    graph = coo_matrix((np.concatenate([sym.data, p_seg[pick] + _SOURCE_EDGE_OFFSET_M]),
+                        (np.concatenate([sym.row, n + owner[pick]]), np.concatenate([sym.col, p_node[pick]]))),
+                       shape=(n + len(sets), n + len(sets))).tocsr()
+    todo = todo[np.argsort(a_set[todo], kind="stable")]
+    seeds = np.unique(a_set[todo])
+    for b0 in range(0, len(seeds), GEODESIC_BATCH):
+        batch = seeds[b0:b0 + GEODESIC_BATCH]
+        fields = np.atleast_2d(dijkstra(graph, directed=True, indices=n + batch))
+        lo = np.searchsorted(a_set[todo], batch[0], side="left")
+        hi = np.searchsorted(a_set[todo], batch[-1], side="right")
+        q = todo[lo:hi]
+        out[q] = a_seg[q] + (fields[np.searchsorted(batch, a_set[q]), a_node[q]] - _SOURCE_EDGE_OFFSET_M)
     return out
 
 
@@ -555,7 +662,8 @@ def geodesic_table(inp: AuditInputs) -> GeodesicTable:
 
     ``nearest_goal`` is the minimum over the episode's valid viewpoints of
     ``nav.geodesic_many(start, viewpoints)`` (inf with no viewpoint or no start) and
-    ``to_target`` is ``nav.geodesic(start, target)``, all from :func:`geodesics_from_starts`.
+    ``to_target`` is ``nav.geodesic(start, target)`` (from :func:`nearest_geodesics` and
+    :func:`pair_geodesics`: equal to those within GEODESIC_EPS_M).
     """
     cache = inp.__dict__.get("_geo_table")
     if cache is not None:
@@ -590,14 +698,19 @@ def geodesic_table(inp: AuditInputs) -> GeodesicTable:
         t_xy = np.array([np.asarray(targets[i][:2], float) for i in with_t]).reshape(-1, 2)
         # Rule (iv) measures to the target's floor anchor plus the offset (NavGrid.geodesic_to_target).
         t_xy, t_off = nav.floor_anchor(t_xy)
-        v_rows = vsel[local[vp_episode[vsel]] >= 0]  # viewpoints of episodes with a start
-        geo = geodesics_from_starts(nav, a_xy, np.concatenate([t_xy, vp_xy[v_rows]]),
-                                    np.concatenate([local[with_t], local[vp_episode[v_rows]]]))
-        to_target[with_t] = geo[:len(with_t)] + t_off
-        vp_geo = geo[len(with_t):]
-        if len(v_rows):
-            eps, first = np.unique(vp_episode[v_rows], return_index=True)
-            nearest[eps] = np.minimum.reduceat(vp_geo, first)
+        to_target[with_t] = pair_geodesics(nav, a_xy, t_xy, local[with_t]) + t_off
+        # Episodes with the same valid viewpoints (one target slot) share one viewpoint set.
+        set_of: dict[bytes, int] = {}
+        sets: list[np.ndarray] = []
+        a_set = np.full(len(rows), -1, dtype=np.int64)
+        for k, i in enumerate(rows):
+            if lengths[i]:
+                v = vp_xy[vp_offsets[i]:vp_offsets[i + 1]]
+                a_set[k] = set_of.setdefault(v.tobytes(), len(sets))
+                if a_set[k] == len(sets):
+                    sets.append(v)
+        has = a_set >= 0
+        nearest[rows[has]] = nearest_geodesics(nav, a_xy, sets, a_set)[has]
     table = GeodesicTable(nearest, to_target, start_on_floor, vp_offsets, vp_on_floor)
     inp.__dict__["_geo_table"] = table
     return table
@@ -1047,7 +1160,7 @@ def not_solved_at_start(inp: AuditInputs) -> list[dict[str, Any]]:
     details, values = [], []
     for best, radius in zip(geo.nearest_goal.tolist(), inp.column("success_radius_m"), strict=True):
         values.append(best)
-        details.append(None if best > radius else
+        details.append(None if best > radius + GEODESIC_EPS_M else
                        f"a valid viewpoint is {best:.2f} m from the start, within the success radius "
                        f"{radius} m: the episode is solved at its start")
     return episode_rows(FAMILY, "not_solved_at_start", inp.column("episode_id"), [d is None for d in details],

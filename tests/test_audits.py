@@ -87,6 +87,45 @@ def test_geodesics_from_starts_equal_geodesic_many(scenes_root):
     assert np.array_equal(got, want)
 
 
+def test_goal_side_geodesics_equal_the_start_side_definition(scenes_root):
+    """Fields run from the goal cells give the start-side (geodesic_many) values within
+    GEODESIC_EPS_M, with the same inf pattern, on a real stage: few goals, many starts."""
+    from evoworld_build import hssd, navgrid, tolerances
+    from evoworld_build.replay import raycaster_for
+
+    cfg = scenes_root / "habitat-sim-test-assets" / "test_assets" / "scenes" / "simple_room.stage_config.json"
+    scene = hssd.scene_from_configs("simple_room", stage_config=cfg)
+    params = tolerances.load_params({"allow_outdoor": True})
+    nav = navgrid.build_navgrid(raycaster_for(scene, params), params, scene.regions)
+    g = seeding.rng(4, "test-goal-side")
+    starts = np.concatenate([nav.random_points(80, g), [[100.0, 100.0]]])  # the last cannot snap
+    goals = np.concatenate([nav.random_points(6, g), [[-100.0, 0.0]]])  # the last cannot snap
+    pick = g.integers(0, len(goals), 400)
+    points, owner = goals[pick], g.integers(0, len(starts), 400)
+    want = validity.pair_geodesics(nav, starts, points, owner, sources="start")
+    assert np.array_equal(want, [nav.geodesic_many(starts[o], p[None])[0] for p, o in zip(points, owner, strict=True)])
+    for side in ("goal", "auto"):  # auto picks the goal side here (7 goal cells, 81 start cells)
+        got = validity.pair_geodesics(nav, starts, points, owner, sources=side)
+        fin = np.isfinite(want)
+        assert fin.sum() > 300 and (~fin).any()
+        assert np.array_equal(np.isfinite(got), fin)
+        assert np.abs(got[fin] - want[fin]).max() <= validity.GEODESIC_EPS_M
+    with pytest.raises(ValueError, match="sources"):
+        validity.pair_geodesics(nav, starts, points, owner, sources="both")
+    # Nearest point of a set (the viewpoint-set sources of nearest_geodesics), same definition.
+    rc, _ = nav.snap(goals[:1])
+    on_centre = nav.cell_to_world(rc)  # a point on its cell centre: a 0 m segment
+    sets = [goals[:3], np.concatenate([goals[3:], on_centre]), goals[6:], nav.random_points(1, g)]
+    a_set = g.integers(-1, len(sets), len(starts))
+    want = np.array([nav.geodesic_many(a, sets[k]).min() if k >= 0 else np.inf for a, k in zip(starts, a_set,
+                                                                                               strict=True)])
+    got = validity.nearest_geodesics(nav, starts, sets, a_set)
+    fin = np.isfinite(want)
+    assert fin.sum() > 40 and (~fin).any()
+    assert np.array_equal(np.isfinite(got), fin)
+    assert np.abs(got[fin] - want[fin]).max() <= validity.GEODESIC_EPS_M
+
+
 def test_lookup_and_fast_ids_match_their_definitions():
     assert inputs.lookup(["a", "b", "a", "c"], ["a", "c", "x", "b"]).tolist() == [2, 3, -1, 1]  # last wins
     secret = seeding.id_secret(20260101)
@@ -273,6 +312,23 @@ def test_validity_rederives_answers_from_private_products(built):
     assert (slots >= 0).all()
     rows = validity.target_episode_correspondence(inp)
     assert all(r["passed"] for r in rows)
+
+
+@pytest.mark.slow
+def test_geodesic_table_equals_start_side_fields_on_the_release(built):
+    """The audit's geodesic table (goal-side fields) equals the start-side definition within
+    GEODESIC_EPS_M on a slice of the real default-house release."""
+    pub, priv = built
+    inp = inputs.load_release(pub, priv, rf.TEST_SEED)
+    geo = validity.geodesic_table(inp)
+    starts, vps, scene_ids = inp.column("start_pose"), inp.column("valid_viewpoints"), inp.column("scene_id")
+    rows = [i for i in range(inp.public.num_rows) if starts[i] is not None and scene_ids[i] in inp.scenes][:60]
+    assert rows
+    for i in rows:
+        nav = inp.scenes[scene_ids[i]].index.nav
+        v = validity._viewpoint_array(vps[i])[:, :2]
+        want = nav.geodesic_many(np.asarray(starts[i], float)[:2], v).min() if len(v) else np.inf
+        assert abs(geo.nearest_goal[i] - want) <= validity.GEODESIC_EPS_M or geo.nearest_goal[i] == want == np.inf
 
 
 @pytest.mark.slow
