@@ -9,7 +9,9 @@ history, its own observations) and a model file fitted from PUBLIC train/val sha
         --agent "python agents/reference.py --model model.json --variant full"
 
 Variants (``--variant``): full, top1, no_update, hard_removal, bayes, bayes_calibrated
-(see :mod:`evoworld_build.belief_filter`). Decisions and logs go to stderr only.
+(see :mod:`evoworld_build.belief_filter`). ``--prior-model FILE`` runs a baseline predictor
+through the same filter and planner (the paper's shared planner for prediction-only
+systems). Decisions and logs go to stderr only.
 """
 
 from __future__ import annotations
@@ -32,8 +34,8 @@ from evoworld_build.belief_filter import VARIANTS, ReferencePolicy
 class ReferenceAgent(Agent):
     """Protocol wrapper around :class:`~evoworld_build.belief_filter.ReferencePolicy`."""
 
-    def __init__(self, model: BeliefModel, variant: str = "full") -> None:
-        self.policy = ReferencePolicy(model, variant)
+    def __init__(self, model: BeliefModel, variant: str = "full", prior: Any = None) -> None:
+        self.policy = ReferencePolicy(model, variant, prior=prior)
 
     def reset(self, episode: dict[str, Any], history: list[dict[str, Any]], message: dict[str, Any]) -> None:
         self.policy.reset(episode, history, message)
@@ -46,8 +48,16 @@ def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--model", required=True, help="model file from `evoworld agent fit`")
     ap.add_argument("--variant", default="full", choices=VARIANTS)
+    ap.add_argument("--prior-model", default=None,
+                    help="a baseline predictor's model file (evoworld_build.predictors): its belief replaces the "
+                         "reference prior, and the shared filter and planner do the rest (shared-planner baseline)")
     args = ap.parse_args(argv)
-    ReferenceAgent(BeliefModel.load(args.model), args.variant).run()
+    prior = None
+    if args.prior_model:
+        from evoworld_build.predictors import load_model
+
+        prior = load_model(args.prior_model).predict
+    ReferenceAgent(BeliefModel.load(args.model), args.variant, prior).run()
 
 
 if __name__ == "__main__":

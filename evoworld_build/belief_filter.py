@@ -37,13 +37,29 @@ and the model file (fitted from public shards).
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 from .belief import UNKNOWN, BeliefModel, BeliefParams
 
 VARIANTS = ("full", "top1", "no_update", "hard_removal", "bayes", "bayes_calibrated")
+
+
+#: A baseline's belief at the query time: ``(episode, history) -> {state: p}``.
+Prior = Callable[[Mapping[str, Any], Sequence[Mapping[str, Any]]], Mapping[str, float]]
+
+
+def planner_prior(dist: Mapping[str, float], candidates: Sequence[str], floor: float) -> dict[str, float]:
+    """A baseline predictor's distribution as the filter's initial belief (paper, reporting
+    controls: prediction-only systems map their output onto the legal candidate states and
+    use the shared planner). ``floor`` of the mass is spread evenly over the candidates and
+    ``unknown`` so that evidence can still move it; the rest follows ``dist``."""
+    states = list(dict.fromkeys([*candidates, UNKNOWN]))
+    w = {s: max(float(dist.get(s, 0.0)), 0.0) for s in states}
+    tot = sum(w.values())
+    even = 1.0 / len(states)
+    return {s: (1.0 - floor) * (w[s] / tot if tot > 0 else even) + floor * even for s in states}
 
 
 @dataclass
@@ -73,7 +89,7 @@ class BeliefFilter:
     """
 
     def __init__(self, model: BeliefModel, episode: Mapping[str, Any], history: Sequence[Mapping[str, Any]],
-                 variant: str = "full", params: BeliefParams | None = None) -> None:
+                 variant: str = "full", params: BeliefParams | None = None, prior: Prior | None = None) -> None:
         if variant not in VARIANTS:
             raise ValueError(f"unknown variant {variant!r}; expected one of {', '.join(VARIANTS)}")
         self.model = model
@@ -85,7 +101,9 @@ class BeliefFilter:
         self.t_query = float(episode["query_time"])
         self.dynamic = episode.get("task_type") == "N4"
         self.public_states = list(episode["candidate_states"])
-        self.b: dict[str, float] = model.predict(episode, history)
+        self.b: dict[str, float] = (model.predict(episode, history) if prior is None else
+                                    planner_prior(prior(episode, history), self.public_states,
+                                                  float(self.p.planner_prior_floor)))
         self.states = list(self.b)  # candidates (+ revealed states) + unknown
         self.ledger = {s: Ledger() for s in self.states if s != UNKNOWN}
         self.used: set[str] = set()
@@ -277,10 +295,12 @@ class BeliefFilter:
 class ReferencePolicy:
     """The reference agent's per-episode decision loop over a :class:`BeliefFilter`."""
 
-    def __init__(self, model: BeliefModel, variant: str = "full", params: BeliefParams | None = None) -> None:
+    def __init__(self, model: BeliefModel, variant: str = "full", params: BeliefParams | None = None,
+                 prior: Prior | None = None) -> None:
         if variant not in VARIANTS:
             raise ValueError(f"unknown variant {variant!r}; expected one of {', '.join(VARIANTS)}")
         self.model = model
+        self.prior = prior  # a baseline's belief instead of the model's (shared-planner baselines)
         self.variant = variant
         self.p = params or BeliefParams.from_manifest()
         self.decisions = 0
@@ -289,7 +309,7 @@ class ReferencePolicy:
 
     def reset(self, episode: Mapping[str, Any], history: Sequence[Mapping[str, Any]],
               message: Mapping[str, Any]) -> None:
-        self.f = BeliefFilter(self.model, episode, history, self.variant, self.p)
+        self.f = BeliefFilter(self.model, episode, history, self.variant, self.p, prior=self.prior)
         self.task = str(episode.get("task_type", ""))
         self.pose = list(message.get("pose") or episode["start_pose"])
         self.budgets = dict(message.get("budgets") or {})

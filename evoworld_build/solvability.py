@@ -74,6 +74,12 @@ EVIDENCE_RULES = {"no_update": "No Update", "hard_removal": "Hard Removal", "bay
 CHANGED = ("within_region", "cross_region")
 
 
+#: Baselines also run through the reference agent's filter and planner with the predictor's
+#: belief as the prior (paper, reporting controls: prediction-only systems use the shared
+#: planner); the fixed-order baseline agents (agents/baseline.py) search by rank, then distance.
+PLANNER_PRIORS = ("last_seen", "object_frequency", "time_frequency", "markov")
+
+
 def gate_sample_default() -> int:
     return int(manifest_params.value(predictors.MANIFEST, "gate_sample_per_protocol"))
 
@@ -126,6 +132,12 @@ def build_methods(models: Mapping[str, Path], *, include: Sequence[str] | None =
             argv = [py, str(REPO_ROOT / "agents" / "baseline.py"), "--predictor", name, "--model", str(models[name])]
             methods.append(Method(name, predictors.DISPLAY[name], "baseline", argv))
     if "reference" in models:
+        for name in PLANNER_PRIORS:
+            if name in models:
+                argv = [py, str(REPO_ROOT / "agents" / "reference.py"), "--model", str(models["reference"]),
+                        "--variant", "full", "--prior-model", str(models[name])]
+                methods.append(Method(f"planner_{name}", f"{predictors.DISPLAY[name]} (shared planner)", "baseline",
+                                      argv))
         for variant, label in REFERENCE_VARIANTS.items():
             argv = [py, str(REPO_ROOT / "agents" / "reference.py"), "--model", str(models["reference"]),
                     "--variant", variant]
@@ -549,21 +561,24 @@ def _stratum(summary: Mapping[str, Any], family: str, value: str, metric: str) -
 
 
 def paired_world_table(summaries: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
-    """SR (%) per method in static / routine / random worlds and the routine gain over Last Seen."""
+    """SR (%) per method in static / routine / random worlds and the routine gain over Last
+    Seen (run through the shared planner when it ran, as in the paper, else the fixed-order
+    Last Seen agent; ``gain_reference`` names which)."""
     rows = []
-    last = next((s for s in summaries if s["method"] == "last_seen"), None)
+    last = next((s for s in summaries if s["method"] == "planner_last_seen"), None) or next(
+        (s for s in summaries if s["method"] == "last_seen"), None)
     last_routine = None if last is None else _stratum(last, "world_variant", "routine", "SR")
     for s in summaries:
         sr = {v: _stratum(s, "world_variant", v, "SR") for v in VARIANTS}
         n = {v: (s.get("strata", {}).get("world_variant", {}).get(v, {}).get("_episodes") or {}).get("value", 0)
              for v in VARIANTS}
         gain = None
-        if s["method"] != "last_seen" and sr["routine"] is not None and last_routine is not None:
+        if s is not last and sr["routine"] is not None and last_routine is not None:
             gain = 100.0 * (sr["routine"] - last_routine)
         rows.append({"method": s["method"], "label": s["label"], "ranked": s["ranked"],
                      **{f"{v}_sr_pct": None if sr[v] is None else 100.0 * sr[v] for v in VARIANTS},
                      **{f"{v}_n": n[v] for v in VARIANTS}, "routine_gain_over_last_seen_pts": gain})
-    return {"rows": rows}
+    return {"rows": rows, "gain_reference": None if last is None else last["method"]}
 
 
 def evidence_update_table(summaries: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
@@ -683,7 +698,7 @@ def validate(build_dir: str | Path, out_dir: str | Path, *, split: str = "test",
     return report
 
 
-BUILD_METHODS = ("last_seen", "reference")
+BUILD_METHODS = ("last_seen", "planner_last_seen", "reference")
 
 
 def build_report_section(scene_dir: str | Path, *, root_seed: int, split: str = "test",
@@ -703,7 +718,8 @@ def build_report_section(scene_dir: str | Path, *, root_seed: int, split: str = 
     out = scene_dir / "solvability"
     have = set(predictors.PREDICTORS)
     if reference_available():
-        have |= {"reference", *(f"reference_{v}" for v in REFERENCE_VARIANTS if v != "full")}
+        have |= {"reference", *(f"reference_{v}" for v in REFERENCE_VARIANTS if v != "full"),
+                 *(f"planner_{n}" for n in PLANNER_PRIORS)}
     chosen = [m for m in methods if m in have]
     sample = gate_sample_default() if limit is None else limit
     rep = validate(scene_dir, out, split=split, limit=sample, root_seed=root_seed,

@@ -132,3 +132,27 @@ def test_agent_gets_only_the_model_path(scene, model_file, tmp_path):
                     "n4_schedule", "world_id"):
         assert private not in text
     assert str(scene) not in text
+
+
+def test_shared_planner_prior_keeps_the_baseline_ranking_with_a_floor():
+    from evoworld_build.belief_filter import planner_prior
+
+    b = planner_prior({A: 1.0}, [A, B, C, UNKNOWN], floor=0.001)
+    assert set(b) == {A, B, C, UNKNOWN} and abs(sum(b.values()) - 1.0) < 1e-12
+    assert b[A] == pytest.approx(0.999 + 0.001 / 4) and b[B] == b[C] == b[UNKNOWN] == pytest.approx(0.001 / 4)
+    even = planner_prior({}, [A, B], floor=0.001)  # a predictor with no opinion: uniform
+    assert even[A] == even[B] == even[UNKNOWN] == pytest.approx(1 / 3)
+
+
+def test_last_seen_through_the_shared_planner_does_not_search_after_its_state_is_covered():
+    """One-hot belief on A: a covered miss at A leaves (almost) all the mass on A, so the
+    agent never goes to B or C on its own (the paper's stale-memory baseline)."""
+    pol = ReferencePolicy(_model(recall=0.95), "full", prior=lambda ep, hist: {A: 1.0})
+    pol.model.geometry = StateGeometry({A: [[4.0, 0.0, 1.0]], B: [[0.0, 4.0, 1.0]], C: [[-4.0, 0.0, 1.0]]},
+                                       {A: [4.5, 0.0], B: [0.0, 4.5], C: [-4.5, 0.0]})
+    ep = {"object_id": "obj_x", "target_category": "mug", "query_time": 3600.0, "task_type": "N2",
+          "candidate_states": [A, B, C, UNKNOWN], "start_pose": [0.0, 0.0, 0.0, 0.0]}
+    pol.reset(ep, [], {"pose": [0.0, 0.0, 0.0, 0.0], "budgets": dict(BUDGETS)})
+    assert max(pol.f.b, key=pol.f.b.get) == A and pol.f.b[A] > 0.99
+    first = pol.act({"type": "reset", "pose": [0.0, 0.0, 0.0, 0.0], "budgets": dict(BUDGETS), "evidence": []})
+    assert first.get("state_id") == A
