@@ -477,7 +477,8 @@ def loso_prediction_table(build_dir: str | Path, split: str, work: Path,
     Instance Hotspot) have no entry for a held-out scene and reduce to their smoothing
     (uniform) there; Last Seen needs no fit; History Role transfers through the target
     category and each candidate's role in the episode's own public history. With fewer
-    than two scenes the table says so (``available: False``) and holds no rows.
+    than two scenes the table says so (``available: False``) and holds no rows. At most
+    ``loso_max_heldout_scenes`` (manifest) scenes are held out, spread over the list.
     """
     scenes = predictors.public_scene_dirs(build_dir)
     if len(scenes) < LOSO_MIN_SCENES:
@@ -489,7 +490,10 @@ def loso_prediction_table(build_dir: str | Path, split: str, work: Path,
     names = list(names or predictors.PREDICTORS)
     pooled: dict[str, list[dict[str, Any]]] = {n: [] for n in names}
     per_scene: dict[str, dict[str, Any]] = {}
-    for held in scenes:
+    cap = int(manifest_params.value(predictors.MANIFEST, "loso_max_heldout_scenes"))
+    step = len(scenes) / min(cap, len(scenes))
+    held_out = [scenes[min(len(scenes) - 1, int(i * step))] for i in range(min(cap, len(scenes)))]
+    for held in held_out:
         others = [d for d in scenes if d != held]
         base = work / "loso" / held.name
         models = loso_fit(others, base / "models", names)
@@ -510,6 +514,7 @@ def loso_prediction_table(build_dir: str | Path, split: str, work: Path,
              "transfers": n in LOSO_TRANSFERS}
             for n in names]
     return {"available": True, "split": split, "scenes": [d.name for d in scenes],
+            "held_out": [d.name for d in held_out],
             "episodes": len(next(iter(pooled.values()))) if pooled else 0,
             "changed_only_episodes": sum(1 for e in next(iter(pooled.values()), []) if e["changed"]),
             "per_scene": per_scene, "rows": rows}
@@ -894,8 +899,9 @@ def format_loso(loso: Mapping[str, Any], temporal: Mapping[str, Any] | None) -> 
     if not loso.get("available"):
         return [*lines, f"LOSO not computed: {loso['reason']}", ""]
     temp = {r["predictor"]: r for r in (temporal or {}).get("rows", [])}
-    lines += [f"LOSO: each of {len(loso['scenes'])} scenes ({', '.join(loso['scenes'])}) held out in turn, predictors "
-              f"fitted on the other scenes' public train split, scored on the held-out scene's `{loso['split']}` P "
+    held = loso.get("held_out", loso["scenes"])
+    lines += [f"LOSO: {len(held)} of {len(loso['scenes'])} scenes ({', '.join(held)}) held out in turn, predictors "
+              f"fitted on all the other scenes' public train split, scored on the held-out scene's `{loso['split']}` P "
               f"episodes ({loso['episodes']} in all, {loso['changed_only_episodes']} changed-only). State ids are "
               "per-scene keyed hashes and the public tree has no per-state attribute, so only Uniform, Last Seen "
               "and History Role (target category x the candidate's role in its own public history) carry over; "
@@ -944,7 +950,8 @@ def card_section(report: Mapping[str, Any]) -> list[str]:
         lines.append("")
     loso = t.get("prediction_loso") or {}
     if loso.get("available"):
-        lines += [f"Leave-one-scene-out ({len(loso['scenes'])} scenes, each held out in turn; * = scene-keyed tables "
+        lines += [f"Leave-one-scene-out ({len(loso.get('held_out', loso['scenes']))} of {len(loso['scenes'])} scenes "
+                  "held out in turn; * = scene-keyed tables "
                   "that cannot transfer to an unseen scene):", "",
                   "| predictor | LOSO Top-1 (%) | MRR | NLL |", "|---|---|---|---|"]
         for r in loso["rows"]:

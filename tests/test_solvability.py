@@ -280,3 +280,16 @@ def test_loso_on_two_real_scenes(scene, tmp_path):
         assert rows[name]["nll"] == pytest.approx(rows["uniform"]["nll"]), name
     assert rows["history_role"]["top1_pct"] > rows["uniform"]["top1_pct"] + 30
     assert rows["history_role"]["nll"] < rows["uniform"]["nll"]
+
+
+def test_loso_holds_out_at_most_the_manifest_cap(scene, tmp_path, monkeypatch):
+    from evoworld_build import params
+
+    build = _two_scene_build(scene, tmp_path / "out")
+    real = params.value
+    monkeypatch.setattr(params, "value",
+                        lambda m, k: 1 if k == "loso_max_heldout_scenes" else real(m, k))
+    table = solvability.loso_prediction_table(build, "test", tmp_path / "work", ["uniform", "last_seen"])
+    assert table["scenes"] == ["scene_a", "scene_b"] and table["held_out"] == ["scene_a"]
+    assert list(table["per_scene"]) == ["scene_a"]
+    assert "1 of 2 scenes" in "\n".join(solvability.format_loso(table, None))
