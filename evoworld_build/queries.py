@@ -215,6 +215,8 @@ class Cells:
     ``inside`` (m,) bool, ``off`` (m,) metres to the own cell's centre (inf outside);
     ``snap_rc``, ``snap_ok``, ``snap_off``: the same for the cell ``NavGrid.snap`` joins the
     point to (what ``geodesic_many`` starts from; inf offset where it cannot snap).
+    ``all_inside``, ``all_snap``: every point inside / snapped (the usual case: start poses
+    are drawn on the floor), so a lookup needs no mask.
     """
 
     rc: np.ndarray
@@ -223,6 +225,8 @@ class Cells:
     snap_rc: np.ndarray
     snap_ok: np.ndarray
     snap_off: np.ndarray
+    all_inside: bool = False
+    all_snap: bool = False
 
 
 class DistanceFields:
@@ -261,6 +265,29 @@ class DistanceFields:
         rc = nav.world_to_cell(xy)
         ny, nx = nav.shape
         inside = (rc[:, 0] >= 0) & (rc[:, 0] < ny) & (rc[:, 1] >= 0) & (rc[:, 1] < nx)
+        got = self._cells_on_floor(xy, rc, inside) if inside.all() else None
+        if got is None:
+            got = self._cells_masked(xy, rc, inside)
+        if len(self._cells) >= self._CELL_MEMO:
+            self._cells.pop(next(iter(self._cells)))
+        self._cells[key] = got
+        return got
+
+    def _cells_on_floor(self, xy: np.ndarray, rc: np.ndarray, inside: np.ndarray) -> Cells | None:
+        """:meth:`_cells_masked` without masks where every point lies on a navigable cell
+        (each point snaps to its own cell); None otherwise. ``rc`` and ``off`` double as
+        ``snap_rc`` and ``snap_off``: callers only read a :class:`Cells`."""
+        nav = self.index.nav
+        ok = nav.labels[rc[:, 0], rc[:, 1]] == nav.island
+        if not ok.all():
+            return None
+        off = np.linalg.norm(xy - nav.cell_to_world(rc), axis=1)
+        return Cells(rc, inside, off, rc, ok, off, True, True)
+
+    def _cells_masked(self, xy: np.ndarray, rc: np.ndarray, inside: np.ndarray) -> Cells:
+        """:class:`Cells` of any points: those off the grid get inf offsets, those off the
+        navigable island are snapped (``NavGrid.snap``)."""
+        nav = self.index.nav
         off = np.full(len(xy), np.inf)
         off[inside] = np.linalg.norm(xy[inside] - nav.cell_to_world(rc[inside]), axis=1)
         # A point on a navigable cell snaps to that cell (NavGrid.snap); only others need snap.
@@ -273,14 +300,12 @@ class DistanceFields:
             snap_rc[todo], ok[todo] = rc2, ok2
             good = todo[ok2]
             snap_off[good] = np.linalg.norm(xy[good] - nav.cell_to_world(snap_rc[good]), axis=1)
-        got = Cells(rc, inside, off, snap_rc, ok, snap_off)
-        if len(self._cells) >= self._CELL_MEMO:
-            self._cells.pop(next(iter(self._cells)))
-        self._cells[key] = got
-        return got
+        return Cells(rc, inside, off, snap_rc, ok, snap_off, bool(inside.all()), bool(ok.all()))
 
     def _lookup(self, field: np.ndarray, xy: np.ndarray | Cells) -> np.ndarray:
         c = self.cells(xy)
+        if c.all_inside:  # the same sums as the masked path below, without the masks
+            return field[c.rc[:, 0], c.rc[:, 1]] + c.off
         out = np.full(len(c.rc), np.inf)
         out[c.inside] = field[c.rc[c.inside, 0], c.rc[c.inside, 1]] + c.off[c.inside]
         return out
@@ -355,6 +380,8 @@ class DistanceFields:
 
     def _at_snapped(self, field: np.ndarray, xy: np.ndarray | Cells) -> np.ndarray:
         c = self.cells(xy)
+        if c.all_snap:  # the same sums as the masked path below, without the masks
+            return c.snap_off + field[c.snap_rc[:, 0], c.snap_rc[:, 1]]
         out = np.full(len(c.rc), np.inf)
         ok = c.snap_ok
         out[ok] = c.snap_off[ok] + field[c.snap_rc[ok, 0], c.snap_rc[ok, 1]]
@@ -523,7 +550,8 @@ def choose_start(index: SceneIndex, fields: DistanceFields, q: Query, params: Ta
                     for s in placed)
         if not exact:
             continue
-        z = float(index.nav.floor_height(xy[k:k + 1])[0]) + cam_h
+        # NavGrid.floor_height of the point, read through its cell (already computed)
+        z = (float(index.nav.floor_z[pts.rc[k, 0], pts.rc[k, 1]]) if pts.inside[k] else float("nan")) + cam_h
         pose = np.array([xy[k, 0], xy[k, 1], z, yaws[k], 0.0])
         hidden = all(not _may_see(index, slots, pose, s)
                      or _visible_fraction(index, slots, pose, s) <= params.start_max_visible_fraction

@@ -374,7 +374,8 @@ def build_episodes(hw: HouseholdWorlds, index: SceneIndex, queries: list[Query],
             families.append("VLN")
         eqa_kind, other, eqa_room = eqa_pick(hw, info, q, qrng, params, needed=proto == "EQA")
         start = np.array(q.start_pose[:2])
-        oracle = {v: float(hw.fields.oracle(q.true_slots[v], start)[0]) for v in VARIANTS}
+        start_cells = hw.fields.cells(start)  # one cell lookup for the three worlds' oracles
+        oracle = {v: float(hw.fields.oracle(q.true_slots[v], start_cells)[0]) for v in VARIANTS}
         n_insp = min(len(q.candidates) - 1, params.max_inspections)
         query_id = seeding.opaque_id(secret, hw.scene_id, hw.household_id, "query", q.index, prefix="q_")
         # Rounded once, so the schedule and oracle use exactly the published budgets.
