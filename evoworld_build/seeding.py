@@ -12,6 +12,7 @@ instead, and public ids are keyed hashes under :func:`id_secret`.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import hmac
 
@@ -41,8 +42,15 @@ def key_to_words(key: Key) -> list[int]:
             raise ConfigError(msg)
         # Tag 0 = int, so the int 5 and the string "5" give different streams.
         return [0, *_int_words(key)]
+    return [1, *_str_words(key)]  # a fresh list: callers extend it
+
+
+@functools.lru_cache(maxsize=65536)
+def _str_words(key: str) -> tuple[int, ...]:
+    """The eight 32-bit words of sha256(key); cached, since a build derives ~10k generators
+    from a few hundred distinct string keys."""
     digest = hashlib.sha256(key.encode("utf-8")).digest()
-    return [1, *(int.from_bytes(digest[i:i + 4], "big") for i in range(0, 32, 4))]
+    return tuple(int.from_bytes(digest[i:i + 4], "big") for i in range(0, 32, 4))
 
 
 def _int_words(value: int) -> list[int]:
