@@ -39,6 +39,7 @@ class TaskParams:
     mechanism_share: float
     natural_hours: tuple[float, float]
     mechanism_window_s: tuple[float, float]
+    before_move_s: tuple[float, float]
     protocol_mix: Mapping[str, float]
     vln_share: float
     eqa_kind_mix: Mapping[str, float]  # EQA question kinds and their weights (tasks.py owns their use)
@@ -60,6 +61,7 @@ class TaskParams:
         vals.setdefault("success_radius_m", manifest_params.value("build/default", "success_radius_m"))
         vals["natural_hours"] = tuple(vals["natural_hours"])
         vals["mechanism_window_s"] = tuple(vals["mechanism_window_s"])
+        vals["before_move_s"] = tuple(vals["before_move_s"])
         return cls(**vals)
 
 
@@ -170,7 +172,10 @@ def _mechanism_queries(hw: HouseholdWorlds, params: TaskParams, rng: np.random.G
     to_state = np.asarray(ev["to_state"].to_pylist(), dtype=object)
     routine = np.flatnonzero(mob == "routine")
     drops = np.flatnonzero((mob == "personal") & (to_state != "carried"))
-    pools = [("routine_stage", routine), ("personal_drop", drops)]
+    # routine_stage / personal_drop: the query falls a while after the move (stale memory);
+    # before_move: just before a routine move (the reference code's N4 query times), so an
+    # N4 episode of such a query sees the move while the robot searches.
+    pools = [("routine_stage", routine), ("personal_drop", drops), ("before_move", routine)]
     pools = [(k, p) for k, p in pools if len(p)]
     if not pools:
         return []
@@ -182,8 +187,11 @@ def _mechanism_queries(hw: HouseholdWorlds, params: TaskParams, rng: np.random.G
     for k in range(n):
         kind, pool = pools[k % len(pools)]
         e = int(pool[rng.integers(0, len(pool))])
-        qt = float(t[e] + rng.uniform(lo, hi))
-        if qt >= hw.days * DAY:
+        if kind == "before_move":
+            qt = float(t[e] - rng.uniform(*params.before_move_s))
+        else:
+            qt = float(t[e] + rng.uniform(lo, hi))
+        if qt >= hw.days * DAY or qt <= 0.0:
             continue
         out.append(Query(0, obj[e], cats[obj[e]], qt, kind))
     return out

@@ -150,8 +150,11 @@ def _dynamic_episode(scene):
             placed = [r for r in sched if r["slot_id"] and r["to_state"] != priv["current_state"]]
             if placed and placed[0]["time_s"] < pub["budget_time_s"]:
                 share = placed[0]["time_s"] / pub["budget_time_s"]
-                if best is None or share < best[0]:
-                    best = (share, pub, priv, placed[0])
+                # Several moves can share one timestamp (a chain step): the state just after
+                # that time is the last of them.
+                last = [r for r in sched if r["time_s"] <= placed[0]["time_s"]][-1]
+                if last["slot_id"] and (best is None or share < best[0]):
+                    best = (share, pub, priv, last)
     if best is None:
         pytest.fail("the quick build has no N4 episode with a transition inside its time budget")
     return best[1:]
