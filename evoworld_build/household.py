@@ -764,13 +764,15 @@ def draw_household(priors: HouseholdPriors, space: PlacementSpace, *, root_seed:
     use_scale = float(priors["personal.use_scale"])
     vlo, vhi = objcfg["variants_per_step"]
     objects: list[MovableObject] = []
-    for k, (cat, reg, owner) in enumerate(regimes):
+
+    def place(k: int, cat: str, reg: str, owner: int | None, go: np.random.Generator) -> None:
+        """Give object ``k`` a home slot and its behaviour, or record why it does not fit."""
         spec = cats[cat]
         size = SIZE_CLASSES.index(spec["size"])
         recs, ws = legal_cache[cat]
         if used_by_size[size] + 1 > objcfg["max_slot_fill"] * cap_by_size[size]:
             exclusions.append(("object", f"{cat}#{k}", "slot_capacity"))
-            continue
+            return
         home_classes = spec["home"]
         if reg == "personal":
             # primary spot: where the owner keeps it (allowlist-weighted, any room)
@@ -795,7 +797,7 @@ def draw_household(priors: HouseholdPriors, space: PlacementSpace, *, root_seed:
                 break
         if home_slot < 0:
             exclusions.append(("object", f"{cat}#{k}", "no_free_home_slot"))
-            continue
+            return
         occupied[home_slot] = True
         used_by_size[size] += 1
         rec_fill[home_rec] = rec_fill.get(home_rec, 0) + 1
@@ -825,6 +827,25 @@ def draw_household(priors: HouseholdPriors, space: PlacementSpace, *, root_seed:
             legal=tuple(int(r) for r in recs), legal_weights=tuple(float(w) for w in ws),
             owner=owner if reg == "personal" else None, habit=habit, habit_weights=habit_w,
             triggers=trig, roles=roles))
+
+    for k, (cat, reg, owner) in enumerate(regimes):
+        place(k, cat, reg, owner, go)
+    # Too few fitted (big items took the room, or the house is small): top up with further
+    # objects of categories that still fit, drawn from a generator of their own, so that a
+    # household that fitted the first time is unchanged.
+    gt = seeded_rng(root_seed, scene, "shared", 0, "household", "objects-topup")
+    fillers = sorted(c for c in legal_cache if not cats[c].get("personal_per_resident"))
+    k, misses = len(regimes), 0
+    while len(objects) < lo and fillers and misses < objcfg["topup_max_misses"]:
+        cat = fillers[int(gt.integers(len(fillers)))]
+        rw = cats[cat]["regimes"]
+        names = [r for r in REGIMES if r in rw]
+        reg = names[int(gt.choice(len(names), p=_norm(np.array([rw[r] for r in names], dtype=float))))]
+        owner = int(gt.integers(n_residents)) if reg == "personal" else None
+        before = len(objects)
+        place(k, cat, reg, owner, gt)
+        misses = 0 if len(objects) > before else misses + 1
+        k += 1
     objects = _mix_regimes(objects, cats, space, chains, go, vlo, vhi, objcfg["variant_concentration"], exclusions)
     if len(objects) < lo:
         msg = describe("too few movable objects fit the scene", record=scene,

@@ -179,3 +179,18 @@ def test_real_default_house_space_and_profile(real_priors_doc):
     prof = H.draw_household(H.HouseholdPriors.from_document(real_priors_doc), space, root_seed=20260101)
     assert 40 <= len(prof.objects) <= 120
     assert {o.regime for o in prof.objects} == set(H.REGIMES)
+
+
+
+@pytest.mark.slow
+def test_a_cramped_house_is_topped_up_to_the_minimum_object_count(real_priors_doc):
+    """evo-house-001 with this seed placed 38 of its planned objects (the paper-scale release
+    lost it and three other houses); further objects of the categories that still fit are
+    drawn until the minimum (40) is reached, from their own generator."""
+    sid, space, _ = H.load_scene_space("evo-house-001")
+    pri = H.HouseholdPriors.from_document(real_priors_doc)
+    prof = H.draw_household(pri, space, root_seed=58213300917)
+    assert len(prof.objects) >= 40
+    assert len({o.object_id for o in prof.objects}) == len(prof.objects)
+    assert len({o.home_slot for o in prof.objects}) == len(prof.objects)
+    assert H.draw_household(pri, space, root_seed=58213300917) == prof
