@@ -732,13 +732,10 @@ def draw_household(priors: HouseholdPriors, space: PlacementSpace, *, root_seed:
     # --- regimes: category weights, then no category reveals its regime ----------------
     regimes = []
     for cat, owner in plan:
-        rw = cats[cat]["regimes"]
-        names = [r for r in REGIMES if r in rw]
-        p = _norm(np.array([rw[r] for r in names], dtype=float))
-        reg = names[int(go.choice(len(names), p=p))]
+        reg = _draw_regime(cats[cat]["regimes"], go)
         if reg == "personal" and owner is None:
             owner = int(go.integers(n_residents))
-        if reg != "personal" and owner is not None and "personal" in names:
+        if reg != "personal" and owner is not None and "personal" in cats[cat]["regimes"]:
             reg = "personal" if go.random() < 0.8 else reg
         regimes.append([cat, reg, owner])
     by_cat: dict[str, list[int]] = {}
@@ -838,9 +835,7 @@ def draw_household(priors: HouseholdPriors, space: PlacementSpace, *, root_seed:
     k, misses = len(regimes), 0
     while len(objects) < lo and fillers and misses < objcfg["topup_max_misses"]:
         cat = fillers[int(gt.integers(len(fillers)))]
-        rw = cats[cat]["regimes"]
-        names = [r for r in REGIMES if r in rw]
-        reg = names[int(gt.choice(len(names), p=_norm(np.array([rw[r] for r in names], dtype=float))))]
+        reg = _draw_regime(cats[cat]["regimes"], gt)
         owner = int(gt.integers(n_residents)) if reg == "personal" else None
         before = len(objects)
         place(k, cat, reg, owner, gt)
@@ -855,6 +850,12 @@ def draw_household(priors: HouseholdPriors, space: PlacementSpace, *, root_seed:
     hh = opaque_id(secret, scene, "household", prefix="hh_")
     return HouseholdProfile(scene, hh, orderliness, tuple(residents), tuple(objects), tuple(exclusions),
                             {p.name: p.origin for p in priors.params.values()})
+
+
+def _draw_regime(weights: dict[str, float], g: np.random.Generator) -> str:
+    """A category's mobility regime, drawn by its regime weights."""
+    names = [r for r in REGIMES if r in weights]
+    return names[int(g.choice(len(names), p=_norm(np.array([weights[r] for r in names], dtype=float))))]
 
 
 def _mix_regimes(objects: list[MovableObject], cats: dict[str, Any], space: PlacementSpace, chains: dict[str, Any],

@@ -558,8 +558,7 @@ def choose_start(index: SceneIndex, fields: DistanceFields, q: Query, params: Ta
                     for s in placed)
         if not exact:
             continue
-        # NavGrid.floor_height of the point, read through its cell (already computed)
-        z = (float(index.nav.floor_z[pts.rc[k, 0], pts.rc[k, 1]]) if pts.inside[k] else float("nan")) + cam_h
+        z = float(index.nav.floor_height(xy[k:k + 1])[0]) + cam_h
         pose = np.array([xy[k, 0], xy[k, 1], z, yaws[k], 0.0])
         hidden = all(not _may_see(index, slots, pose, s)
                      or _visible_fraction(index, slots, pose, s) <= params.start_max_visible_fraction

@@ -339,9 +339,9 @@ def _kept(table: pa.Table, excluded: pa.Array) -> pa.Table:
     return table.filter(pc.invert(pc.is_in(table["episode_id"], value_set=excluded)))
 
 
-def _scene_plan(sb: SceneBuild, excluded: set[str], evidence: dict[str, pa.Array] | None = None) -> dict[tuple[str, str], int]:
-    """Rows one scene contributes per (config, split) after exclusions (history included).
-    ``evidence``: the scene's :func:`_scene_evidence` when already computed."""
+def _scene_plan(sb: SceneBuild, excluded: set[str], evidence: dict[str, pa.Array]) -> dict[tuple[str, str], int]:
+    """Rows one scene contributes per (config, split) after exclusions (history included);
+    ``evidence`` is the scene's :func:`_scene_evidence`."""
     ex = pa.array(sorted(excluded), pa.string())
     counts: dict[tuple[str, str], int] = {}
     for (fam, split), paths in sorted(_scene_files(sb, "public").items()):
@@ -350,7 +350,7 @@ def _scene_plan(sb: SceneBuild, excluded: set[str], evidence: dict[str, pa.Array
         n = _kept(_read_parts(paths, "episode_public", ["episode_id"]), ex).num_rows
         if n:
             counts[(fam, split)] = n
-    for split, keep in (_scene_evidence(sb, ex) if evidence is None else evidence).items():
+    for split, keep in evidence.items():
         paths = _scene_files(sb, "public").get((HISTORY, split), [])
         if paths:
             ids = _read_parts(paths, "observation", ["evidence_id"])["evidence_id"]

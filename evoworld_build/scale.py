@@ -13,7 +13,6 @@ and the build goes on; a later run retries it.
 
 from __future__ import annotations
 
-import functools
 import hashlib
 import json
 import time
@@ -106,24 +105,14 @@ def scene_config(job: SceneJob) -> dict[str, Any]:
     return pipeline.build_config(job.scene_id, external=False, task_overrides=overrides)
 
 
-@functools.cache
-def _audits_fingerprint() -> str:
-    """Hash of the audit code: a unit's audit is part of it, but ``audits/`` is outside the
-    stage cache's code folders (an audit change must not rebuild the stages)."""
-    from .config import REPO_ROOT
-
-    h = hashlib.sha256()
-    for path in sorted((REPO_ROOT / "audits").rglob("*.py")):
-        h.update(path.relative_to(REPO_ROOT).as_posix().encode() + b"\0" + path.read_bytes())
-    return h.hexdigest()[:16]
-
-
 def job_key(job: SceneJob, cfg: dict[str, Any]) -> str:
     """What a completion marker must match: code, config and (one-way) seed."""
     from . import seeding
     from .stages import code_fingerprint, config_hash
 
-    payload = {"code": code_fingerprint(), "audits": _audits_fingerprint(), "config": config_hash(cfg),
+    # The unit's audit is part of it, but audits/ is outside the stage cache's code folders
+    # (an audit change must not rebuild the stages), so it is hashed here.
+    payload = {"code": code_fingerprint(), "audits": code_fingerprint(("audits",)), "config": config_hash(cfg),
                "seed": seeding.derive_int(job.root_seed, "scene-job"), "scene": job.scene_id}
     return hashlib.sha256(canonical_json(payload).encode()).hexdigest()[:32]
 

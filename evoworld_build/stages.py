@@ -44,14 +44,15 @@ CODE_FOLDERS = ("evoworld_build", "adapters", "schemas", "manifests")
 
 
 @functools.cache
-def code_fingerprint() -> str:
-    """Package version plus a hash of the code and data files that define stage behaviour.
+def code_fingerprint(folders: tuple[str, ...] = CODE_FOLDERS) -> str:
+    """Package version plus a hash of the code and data files under ``folders`` (default:
+    those that define stage behaviour).
 
     Hashing the files (not only the version string) means an edited stage never serves a
     stale cached output; the price is that any code change re-runs every stage once.
     """
     h = hashlib.sha256(__version__.encode())
-    for folder in CODE_FOLDERS:
+    for folder in folders:
         for path in sorted((REPO_ROOT / folder).rglob("*")):
             if path.is_file() and "__pycache__" not in path.parts and path.suffix != ".pyc":
                 h.update(path.relative_to(REPO_ROOT).as_posix().encode() + b"\0" + path.read_bytes())
