@@ -55,9 +55,10 @@ Parameters: ``manifests/observation/patrol.json`` (authored).
 from __future__ import annotations
 
 import bisect
+import contextlib
 import hashlib
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -766,6 +767,21 @@ def frame_spec(config: Mapping[str, Any] | None) -> FrameSpec | None:
 
 #: The job of a forked patrol worker (set by :func:`patrol_worlds` just before forking).
 _JOB: dict[str, Any] = {}
+#: Most processes :func:`patrol_worlds` may use by default (None: the usable CPUs). A
+#: scale-build unit sets 1 (:func:`single_process`): its executor already runs one unit per
+#: CPU, and forking more there only oversubscribes the cores.
+_MAX_WORKERS: int | None = None
+
+
+@contextlib.contextmanager
+def single_process() -> Iterator[None]:
+    """Within the block, :func:`patrol_worlds` patrols the worlds in turn unless told otherwise."""
+    global _MAX_WORKERS
+    before, _MAX_WORKERS = _MAX_WORKERS, 1
+    try:
+        yield
+    finally:
+        _MAX_WORKERS = before
 
 
 def _cpu_count() -> int:
@@ -792,8 +808,8 @@ def patrol_worlds(index: SceneIndex, timelines: Mapping[str, WorldTimeline], *, 
     """:func:`patrol_world` for the paired worlds of one household, in parallel where possible.
 
     The worlds are independent given the shared public map, so each is patrolled in its
-    own forked worker (``workers``: default one per world up to the usable CPUs; 1 or a
-    platform without ``fork`` runs them in turn). The map and the viewpoint geometry are
+    own forked worker (``workers``: default one per world up to the usable CPUs, or 1
+    inside :func:`single_process`; 1 or a platform without ``fork`` runs them in turn). The map and the viewpoint geometry are
     built once, before forking, and inherited. Results are identical either way: every
     random draw is keyed by the view, never by the process or the order.
     """
@@ -805,7 +821,9 @@ def patrol_worlds(index: SceneIndex, timelines: Mapping[str, WorldTimeline], *, 
     if residents is not None and not isinstance(residents, ResidentTimeline):
         residents = ResidentTimeline.from_table(index, residents, root_seed=root_seed, household_id=household_id)
     names = list(timelines)
-    n = min(len(names), _cpu_count()) if workers is None else min(workers, len(names))
+    if workers is None:
+        workers = _cpu_count() if _MAX_WORKERS is None else _MAX_WORKERS
+    n = min(workers, len(names))
     job = {"index": index, "timelines": timelines, "root_seed": root_seed, "world_ids": world_ids,
            "household_id": household_id, "days": days, "params": params, "model": model, "pmap": pmap,
            "frames": frames, "residents": residents}

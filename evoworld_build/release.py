@@ -850,6 +850,26 @@ def _run_checks(inp: Any, names: Sequence[str]) -> tuple[pa.Table | None, list[d
     return (rep.table() if rep.rows else None), [s.to_dict() for s in rep.summary]
 
 
+def _rows_by_file(sl: dict[str, pa.Table | None]) -> dict[str, pa.Table]:
+    """The slice's rows of each public file, as written (no ``_file``/``_row``).
+
+    Whole-file scans (the private-id scan) read these instead of the files: every row of a
+    shard belongs to exactly one scene, so the slices together still scan each row once,
+    against its own scene's private ids, and no scene reads the other scenes' rows (which
+    made the release audit grow with scenes x release size).
+    """
+    out: dict[str, pa.Table] = {}
+    for key in ("public", "history"):
+        t = sl[key]
+        if t is None:
+            continue
+        files = t.column("_file")
+        for rel in pc.unique(files).to_pylist():
+            part = t.filter(pc.equal(files, rel)).drop_columns(["_file", "_row"])
+            out[rel] = pa.concat_tables([out[rel], part]) if rel in out else part
+    return out
+
+
 def _audit_scene_slice(task: tuple) -> tuple[pa.Table | None, list[dict[str, Any]]]:
     """:data:`RELEASE_ROW_CHECKS` on one scene's rows of the written release (a process-pool task)."""
     from audits import inputs as ai
@@ -866,7 +886,7 @@ def _audit_scene_slice(task: tuple) -> tuple[pa.Table | None, list[dict[str, Any
         private=sl["private"] if sl["private"] is not None else schemas.empty_table("episode_private"),
         history=sl["history"] if sl["history"] is not None else _empty_public("observation"),
         files=[f for f in files if f.rel in rels], scenes={sid: scene}, release_manifest=None,
-        private_root=private_dir)
+        private_root=private_dir, raw=_rows_by_file(sl))
     return _run_checks(inp, RELEASE_ROW_CHECKS)
 
 

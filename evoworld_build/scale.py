@@ -147,7 +147,11 @@ def run_scene_job(job: SceneJob, progress: Any = None) -> dict[str, Any]:
             emit("cached")
             return {**done, "status": "cached"}
         (job.folder / FAILED_MARKER).unlink(missing_ok=True)
-        summary = _build_and_audit(job, cfg, key, emit)
+        # One unit, one CPU: the executor runs units side by side, so the patrol does not fork.
+        from . import patrol
+
+        with patrol.single_process():
+            summary = _build_and_audit(job, cfg, key, emit)
         summary["seconds"] = round(time.perf_counter() - start, 3)
         atomic_write_json(job.folder / DONE_MARKER, summary)
         return {**summary, "status": "built"}

@@ -6,6 +6,7 @@ import json
 import re
 import shutil
 
+import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
@@ -191,3 +192,47 @@ def test_card_reports_solvability_and_private_bundle_keeps_the_report(built):
     assert "| Last Seen |" in card and "static SR" in card
     # The report (with per-episode run details) stays private: no public file carries it.
     assert not list(pub.rglob("solvability*"))
+
+
+def _layout_of(pub, priv, scene_id):
+    """The shard layout of a one-scene release, read back from its files (every row group is
+    the scene's)."""
+    chunks = []
+    for tree, root in (("public", pub), ("private", priv)):
+        for path in sorted((root / "data").rglob("*.parquet")):
+            meta = pq.ParquetFile(path).metadata
+            first = 0
+            for g in range(meta.num_row_groups):
+                n = meta.row_group(g).num_rows
+                chunks.append(release.Chunk(tree, path.parent.name, path.name.split("-")[0],
+                                            path.relative_to(root).as_posix(), g, first, n))
+                first += n
+    return release.ShardLayout(sizes={}, chunks={scene_id: chunks})
+
+
+@pytest.mark.slow
+def test_release_audit_finds_a_private_id_planted_in_a_public_history_row(built, tmp_path):
+    """The release-level private-id scan reads each scene's own rows of a shard (not whole
+    files per scene) and still finds a slot id written into one public history row."""
+    from evoworld_build import catalog
+    from evoworld_build.replay import SceneIndex
+
+    scene = catalog.default_scene_id()
+    pub, priv = rf.copy_release(*built, tmp_path)
+    layout = _layout_of(pub, priv, scene)
+    ok, summary = release.audit_release(pub, priv, layout, rf.TEST_SEED, tmp_path / "a1", workers=1)
+    assert summary["private_values"]["passed"], summary["private_values"]
+    slot = SceneIndex.load(priv / "scenes" / scene / "index").slots.slot_id.iloc[0]
+    path = rf.shard(pub, "history", "train")
+
+    def plant(t):
+        ids = t["frame_id"].to_pylist()
+        ids[len(ids) // 2] = slot
+        return t.set_column(t.column_names.index("frame_id"), "frame_id", pa.array(ids, t.schema.field("frame_id").type))
+
+    rf.rewrite(path, plant)
+    ok, summary = release.audit_release(pub, priv, _layout_of(pub, priv, scene), rf.TEST_SEED, tmp_path / "a2",
+                                        workers=1)
+    assert not ok
+    assert not summary["private_values"]["passed"]
+    assert slot in summary["private_values"]["first_failure"] or path.name in summary["private_values"]["first_failure"]
