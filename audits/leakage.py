@@ -391,6 +391,20 @@ def _null_permutations(y: np.ndarray, query: np.ndarray, n_queries: int, n_perm:
     return [first[g.permutation(n_queries)][query] for _ in range(n_perm)]
 
 
+def _null_sample(q_index: np.ndarray, n_queries: int, max_queries: int,
+                 g: np.random.Generator) -> tuple[np.ndarray, np.ndarray, int]:
+    """Rows of at most ``max_queries`` whole queries (all rows when there are no more), their
+    query codes renumbered 0..k-1, and k. Drawn from ``g`` only when a subsample is needed,
+    so a build below the cap draws exactly what it drew before."""
+    if n_queries <= max_queries:
+        return np.arange(len(q_index)), q_index, n_queries
+    keep = np.zeros(n_queries, dtype=bool)
+    keep[g.choice(n_queries, max_queries, replace=False)] = True
+    rows = np.flatnonzero(keep[q_index])
+    renum = np.cumsum(keep) - 1
+    return rows, renum[q_index[rows]], max_queries
+
+
 def answer_correlation(inp: AuditInputs) -> list[dict[str, Any]]:
     if (r := _needs_private(inp, "answer_correlation")) is not None:
         return r
@@ -411,12 +425,19 @@ def answer_correlation(inp: AuditInputs) -> list[dict[str, Any]]:
     split = _fold_split(fold)
     summary, leaks = [], []
     q_codes, q_index = np.unique(j.query_id.to_numpy(dtype=object), return_inverse=True)
+    # The chance null is estimated on at most ``adversarial_null_max_queries`` queries: a
+    # chance gain shrinks with the sample, so a subsample's null bounds the whole release's
+    # from above (a conservative threshold), and a paper-size release's audit does not run
+    # its permutations over every one of a million rows.
+    sub, sub_q, n_sub_q = _null_sample(q_index, len(q_codes), int(_p("adversarial_null_max_queries")), g)
+    sub_split = _fold_split(fold[sub])
     for tname, y in sorted(targets.items()):
-        perms = _null_permutations(y, q_index, len(q_codes), n_perm, g)
+        perms = _null_permutations(y[sub], sub_q, n_sub_q, n_perm, g)
         # y[p] has y's label set, so its codes are yi[p]: code the labels once.
         yi, ny = _codes(y)
-        ys = np.stack([yi[p] for p in perms]) if perms else np.zeros((0, len(yi)), dtype=np.int64)
-        null_folds = _permutation_folds(ys, ny, split)
+        yi_sub = yi[sub]
+        ys = np.stack([yi_sub[p] for p in perms]) if perms else np.zeros((0, len(yi_sub)), dtype=np.int64)
+        null_folds = _permutation_folds(ys, ny, sub_split)
         for fname in sorted(feats):
             if fname in ("file_name", "file_size") and tname != "world_variant":
                 # One file per (split, protocol): a file's answers may legitimately differ in
@@ -424,7 +445,7 @@ def answer_correlation(inp: AuditInputs) -> list[dict[str, Any]]:
                 continue
             xi, nx = feat_codes[fname]
             gain = _gain_from_codes(xi, nx, yi, ny, split)
-            null = max(_gains_of_permutations(xi, nx, len(ys), ny, null_folds))
+            null = max(_gains_of_permutations(xi[sub], nx, len(ys), ny, null_folds))
             thr = max(min_gain, null + margin, small_sample)
             ok = gain <= thr
             summary.append(row(FAMILY, "answer_correlation", ok, value=gain, threshold=thr,

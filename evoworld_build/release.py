@@ -900,8 +900,16 @@ def _map_ordered(fn: Callable[[Any], Any], tasks: Sequence[Any], workers: int | 
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor
 
-    with ProcessPoolExecutor(max_workers=min(workers, len(tasks)), mp_context=mp.get_context("spawn")) as pool:
+    with ProcessPoolExecutor(max_workers=min(workers, len(tasks)), mp_context=mp.get_context("spawn"),
+                             initializer=_one_thread) as pool:
         yield from pool.map(fn, tasks)
+
+
+def _one_thread() -> None:
+    """Pool worker: native math libraries on one thread (the pool already uses every core)."""
+    from .scale import limit_native_threads
+
+    limit_native_threads()
 
 
 def audit_release(public_dir: Path, private_dir: Path, layout: ShardLayout, root_seed: int,

@@ -13,11 +13,13 @@ and the build goes on; a later run retries it.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
+import os
 import time
 import traceback
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -147,10 +149,7 @@ def run_scene_job(job: SceneJob, progress: Any = None) -> dict[str, Any]:
             emit("cached")
             return {**done, "status": "cached"}
         (job.folder / FAILED_MARKER).unlink(missing_ok=True)
-        # One unit, one CPU: the executor runs units side by side, so the patrol does not fork.
-        from . import patrol
-
-        with patrol.single_process():
+        with one_cpu():
             summary = _build_and_audit(job, cfg, key, emit)
         summary["seconds"] = round(time.perf_counter() - start, 3)
         atomic_write_json(job.folder / DONE_MARKER, summary)
@@ -164,6 +163,43 @@ def run_scene_job(job: SceneJob, progress: Any = None) -> dict[str, Any]:
         except OSError:
             pass  # the summary still carries the reason
         return doc
+
+
+#: Thread-count variables of the native math libraries (read when a library loads).
+NATIVE_THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+def limit_native_threads() -> Any:
+    """OpenBLAS/OpenMP on one thread in this process: those already loaded (threadpoolctl;
+    the returned limiter restores them) and those loaded later (the environment variables
+    they read when they load; scipy brings its own OpenBLAS on first use)."""
+    from threadpoolctl import threadpool_limits
+
+    os.environ.update(dict.fromkeys(NATIVE_THREAD_VARS, "1"))
+    return threadpool_limits(limits=1)
+
+
+@contextlib.contextmanager
+def one_cpu() -> Iterator[None]:
+    """One unit, one CPU: the executor runs units side by side, one per core, so within a unit
+    the patrol does not fork and the native math libraries run one thread. Their default (a
+    thread per core in every unit) oversubscribes the cores, and OpenBLAS threads spin while
+    they wait: two units on 2 cores took twice as long each (speed-up 1.0x from 1 to 2
+    workers on 4 scenes; 2.0x with one thread per unit)."""
+    from . import patrol
+
+    env = {k: os.environ.get(k) for k in NATIVE_THREAD_VARS}
+    limiter = limit_native_threads()
+    try:
+        with patrol.single_process():
+            yield
+    finally:
+        limiter.restore_original_limits()
+        for k, v in env.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
 
 
 def _emitter(progress: Any, scene_id: str) -> Callable[[str], None]:

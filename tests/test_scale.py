@@ -127,6 +127,25 @@ def test_failed_unit_records_its_reason(tmp_path):
     assert not (job.folder / scale.DONE_MARKER).exists()
 
 
+def test_a_unit_runs_native_math_on_one_thread_and_the_patrol_in_one_process(monkeypatch):
+    """Units run one per core: inside one, OpenBLAS (already loaded, or loaded later through
+    the environment it reads) and the patrol use one thread / process; outside, the defaults."""
+    from threadpoolctl import threadpool_info
+
+    from evoworld_build import patrol
+
+    for k in scale.NATIVE_THREAD_VARS:
+        monkeypatch.delenv(k, raising=False)
+    before = [i["num_threads"] for i in threadpool_info()]
+    with scale.one_cpu():
+        assert patrol._MAX_WORKERS == 1
+        assert all(i["num_threads"] == 1 for i in threadpool_info())
+        assert all(os.environ[k] == "1" for k in scale.NATIVE_THREAD_VARS)
+    assert patrol._MAX_WORKERS is None
+    assert [i["num_threads"] for i in threadpool_info()] == before
+    assert not any(k in os.environ for k in scale.NATIVE_THREAD_VARS)
+
+
 def test_completion_marker_must_match_the_job(tmp_path):
     job = scale.SceneJob("evo-house-003", TEST_SEED, str(tmp_path / "cache"), str(tmp_path / "staging"), 1)
     key = scale.job_key(job, scale.scene_config(job))
