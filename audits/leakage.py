@@ -33,6 +33,7 @@ from collections import defaultdict
 from typing import Any
 
 import numpy as np
+import pandas as pd
 import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
@@ -257,8 +258,10 @@ def private_values(inp: AuditInputs) -> list[dict[str, Any]]:
 
 def _codes(v: np.ndarray) -> tuple[np.ndarray, int]:
     """Codes of ``v``'s values as strings, in sorted string order, and how many there are."""
-    u, inv = np.unique(np.asarray(v).astype(str), return_inverse=True)
-    return inv.reshape(-1).astype(np.int64), len(u)
+    # A hash factorisation, then its uniques sorted: np.unique's codes, about twice as fast
+    # on a release's 10^6 rows.
+    codes, uniques = pd.factorize(np.asarray(v).astype(str).reshape(-1), sort=True)
+    return codes.astype(np.int64), len(uniques)
 
 
 def _gain_from_codes(xi: np.ndarray, nx: int, yi: np.ndarray, ny: int, fold: np.ndarray | list) -> float:
@@ -583,7 +586,7 @@ def ids_not_public_derivable(inp: AuditInputs) -> list[dict[str, Any]]:
     j = inp.joined
     ep, q, pg = set(j.episode_id), set(j.query_id), set(j.pair_group_id)
     fams = sorted(set(j.task_type))
-    n_idx = max(int(_p("id_index_search")), 4 * len(q))
+    n_idx = max(int(_p("id_index_search")), int(_p("id_index_factor")) * len(q))
     summary, failures = [], {}
     groups = []
     for key, grp in j.groupby(["scene_id", "household_id"]):

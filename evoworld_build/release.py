@@ -339,10 +339,9 @@ def _kept(table: pa.Table, excluded: pa.Array) -> pa.Table:
     return table.filter(pc.invert(pc.is_in(table["episode_id"], value_set=excluded)))
 
 
-def _scene_plan(sb: SceneBuild, excluded: set[str], evidence: dict[str, pa.Array]) -> dict[tuple[str, str], int]:
-    """Rows one scene contributes per (config, split) after exclusions (history included);
-    ``evidence`` is the scene's :func:`_scene_evidence`."""
-    ex = pa.array(sorted(excluded), pa.string())
+def _scene_plan(sb: SceneBuild, ex: pa.Array, evidence: dict[str, pa.Array]) -> dict[tuple[str, str], int]:
+    """Rows one scene contributes per (config, split) after exclusions ``ex`` (excluded
+    episode ids; history included); ``evidence`` is the scene's :func:`_scene_evidence`."""
     counts: dict[tuple[str, str], int] = {}
     for (fam, split), paths in sorted(_scene_files(sb, "public").items()):
         if fam == HISTORY:
@@ -382,52 +381,74 @@ class ShardLayout:
 
 
 def write_shards(public_dir: Path, private_dir: Path, builds: Sequence[SceneBuild], excluded: set[str], *,
-                 root_seed: int, config_hash: str, version: str) -> ShardLayout:
+                 root_seed: int, config_hash: str, version: str, workers: int | None = 1) -> ShardLayout:
     """Merge the scenes' shards per (config, split), drop excluded episodes, write both trees.
 
-    Streaming: one (config, split) at a time, one scene at a time (scenes in sorted id
-    order), so memory holds one scene's rows of one config, never the release. Public rows
-    of a scene are in a secret permutation keyed by (root seed, config, split, scene);
-    private rows are sorted by episode id. A first pass counts each scene's kept rows (ids
-    only), which fixes the shard names (``-of-NNNNN``) before anything is written.
+    Streaming: one (config, split) per task, one scene at a time (scenes in sorted id
+    order), so memory holds one scene's rows of one config per worker, never the release.
+    Tasks write disjoint files and their results are taken in (config, split) order, so the
+    bytes and the layout do not depend on ``workers`` (spawned processes; 1: in process).
+    Public rows of a scene are in a secret permutation keyed by (root seed, config, split,
+    scene); private rows are sorted by episode id. A first pass counts each scene's kept
+    rows (ids only), which fixes the shard names (``-of-NNNNN``) before anything is written.
     """
     scenes = sorted(builds, key=lambda b: b.scene_id)
     ex = pa.array(sorted(excluded), pa.string())
     # Evidence ids each scene's kept episodes reference, per split: read once, used by the
     # plan and by every history split (a few MB per scene).
-    evidence = {sb.scene_id: _scene_evidence(sb, ex) for sb in scenes}
-    plans = {sb.scene_id: _scene_plan(sb, excluded, evidence[sb.scene_id]) for sb in scenes}
+    evidence, plans = {}, {}
+    for sb, (ev, plan) in zip(scenes, _map_ordered(_scene_pass, [(sb, ex) for sb in scenes], workers), strict=True):
+        evidence[sb.scene_id], plans[sb.scene_id] = ev, plan
     keys = sorted({k for p in plans.values() for k in p}, key=lambda k: (k[0] == HISTORY, k))
     sizes: dict[str, dict[str, int]] = {}
     chunks: dict[str, list[Chunk]] = {sb.scene_id: [] for sb in scenes}
+    tasks = []
     for fam, split in keys:
-        total = sum(p.get((fam, split), 0) for p in plans.values())
-        if fam == HISTORY:
-            streams = [ShardStream(public_dir, HISTORY, split, total, schema="observation", tree="public",
-                                   config_hash=config_hash, version=version)]
-        else:
-            streams = [ShardStream(public_dir, fam, split, total, schema="episode_public", tree="public",
-                                   config_hash=config_hash, version=version),
-                       ShardStream(private_dir, fam, split, total, schema="episode_private", tree="private",
-                                   config_hash=config_hash, version=version)]
-        try:
-            for sb in scenes:
-                if not plans[sb.scene_id].get((fam, split)):
-                    continue
-                before = [len(s.chunks) for s in streams]
-                rows = _scene_rows(sb, fam, split, ex, root_seed, evidence[sb.scene_id])
-                for stream, table in zip(streams, rows, strict=True):
-                    stream.write(table)
-                for stream, b in zip(streams, before, strict=True):
-                    chunks[sb.scene_id].extend(stream.chunks[b:])
-            for stream in streams:
-                stream.close()
-        except BaseException:
-            for stream in streams:
-                stream.abort()
-            raise
+        members = [sb for sb in scenes if plans[sb.scene_id].get((fam, split))]
+        total = sum(plans[sb.scene_id][(fam, split)] for sb in members)
+        # A history task needs the evidence of its split only; episode tasks need none.
+        ev = {sb.scene_id: {split: evidence[sb.scene_id][split]} for sb in members} if fam == HISTORY else {}
+        tasks.append((public_dir, private_dir, members, fam, split, total, ex, root_seed, ev, config_hash, version))
         sizes.setdefault(fam, {})[split] = total
+    for by_scene in _map_ordered(_write_config_split, tasks, workers):
+        for sid, cs in by_scene:
+            chunks[sid].extend(cs)
     return ShardLayout(sizes, chunks)
+
+
+def _scene_pass(task: tuple) -> tuple[dict[str, pa.Array], dict[tuple[str, str], int]]:
+    """One scene's evidence ids and row plan (a pool task of :func:`write_shards`' first pass)."""
+    sb, ex = task
+    evidence = _scene_evidence(sb, ex)
+    return evidence, _scene_plan(sb, ex, evidence)
+
+
+def _write_config_split(task: tuple) -> list[tuple[str, list[Chunk]]]:
+    """Write one (config, split) of the release: [(scene id, its chunks)] in scene order."""
+    public_dir, private_dir, members, fam, split, total, ex, root_seed, evidence, config_hash, version = task
+    if fam == HISTORY:
+        streams = [ShardStream(public_dir, HISTORY, split, total, schema="observation", tree="public",
+                               config_hash=config_hash, version=version)]
+    else:
+        streams = [ShardStream(public_dir, fam, split, total, schema="episode_public", tree="public",
+                               config_hash=config_hash, version=version),
+                   ShardStream(private_dir, fam, split, total, schema="episode_private", tree="private",
+                               config_hash=config_hash, version=version)]
+    out = []
+    try:
+        for sb in members:
+            before = [len(st.chunks) for st in streams]
+            rows = _scene_rows(sb, fam, split, ex, root_seed, evidence.get(sb.scene_id, {}))
+            for stream, table in zip(streams, rows, strict=True):
+                stream.write(table)
+            out.append((sb.scene_id, [c for st, b in zip(streams, before, strict=True) for c in st.chunks[b:]]))
+        for stream in streams:
+            stream.close()
+    except BaseException:
+        for stream in streams:
+            stream.abort()
+        raise
+    return out
 
 
 def _scene_rows(sb: SceneBuild, fam: str, split: str, ex: pa.Array, root_seed: int,
@@ -1068,7 +1089,7 @@ def make_release(version: str, out: Path, builds: Sequence[SceneBuild], *, root_
     shutil.rmtree(partial, ignore_errors=True)  # a killed earlier run's partial output
     wpub, wpriv = partial / public_dir.name, partial / private_dir.name
     layout = write_shards(wpub, wpriv, builds, set(excluded), root_seed=root_seed, config_hash=chash,
-                          version=version)
+                          version=version, workers=workers)
     sizes = layout.sizes
     on_step("shards")
     for sb in builds:

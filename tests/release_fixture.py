@@ -27,7 +27,17 @@ def build_release(base: Path, version: str = "0.1.0") -> tuple[Path, Path]:
                           staging=staging, queries_per_day=2)
     report = release.release_solvability(builds, staging / "_solvability", root_seed=TEST_SEED)
     res = release.make_release(version, base / "out", builds, root_seed=TEST_SEED, solvability=report)
+    _BUILDS[res.public_dir] = (builds, report)
     return res.public_dir, res.private_dir
+
+
+#: The scene builds and the solvability report behind each release built here (by public folder).
+_BUILDS: dict[Path, tuple[list, dict]] = {}
+
+
+def builds_of(public: Path) -> tuple[list, dict]:
+    """(scene builds, solvability report) the release in ``public`` was made from."""
+    return _BUILDS[public]
 
 
 def copy_release(public: Path, private: Path, dest: Path) -> tuple[Path, Path]:

@@ -236,3 +236,21 @@ def test_release_audit_finds_a_private_id_planted_in_a_public_history_row(built,
     assert not ok
     assert not summary["private_values"]["passed"]
     assert slot in summary["private_values"]["first_failure"] or path.name in summary["private_values"]["first_failure"]
+
+
+@pytest.mark.slow
+def test_release_written_by_two_pool_workers_is_byte_identical(built, tmp_path):
+    """Shards are written one (config, split) per pool task and the release audit runs one
+    scene slice per task: the bytes must not depend on the worker count."""
+    pub, priv = built
+    builds, report = rf.builds_of(pub)
+    res = release.make_release("0.1.0", tmp_path / "out", builds, root_seed=rf.TEST_SEED, solvability=report,
+                               workers=2)
+
+    def digest(root):
+        return {p.relative_to(root).as_posix(): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+    assert (res.public_dir / "SHA256SUMS").read_bytes() == (pub / "SHA256SUMS").read_bytes()
+    assert digest(res.public_dir) == digest(pub)
+    a, b = digest(res.private_dir / "data"), digest(priv / "data")
+    assert a == b and a
