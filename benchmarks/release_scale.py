@@ -17,6 +17,11 @@ audits and the merge itself.
 included) and extrapolates the wall time to the whole manifest. ``--speedup-scenes N`` times
 the full scene list once, with the largest worker count, and measures the speed-up between
 the worker counts on N scenes only (so a 2-core machine need not build 54 scenes twice).
+
+Measured on this project's idle 2-core machine (2026-12-14, commit efd070f, ``--workers 2``):
+54/54 scenes, 4,860 scene-days, 1,473,029 dynamic state changes, 1,534,818 tasks; wall 23.5 min
+(scenes 19.0, merge + release audit + card 4.5), peak RSS 4.2 GiB. Speed-up from 1 to 2
+workers on 4 scenes (commit f4358c5, which fixed one CPU per unit): 1.81x (scene phase 2.04x).
 """
 
 from __future__ import annotations
