@@ -126,6 +126,15 @@ class PatrolParams:
                            file="manifests/observation/patrol.json", field="speed_m_s/inspect_s/patrol_budget_s",
                            expected="> 0", found=(p.speed_m_s, p.inspect_s, p.patrol_budget_s))
             raise ConfigError(msg)
+        hours = np.asarray(p.patrol_hours, dtype=np.float64)
+        gap_s = np.diff(hours) * 3600.0 - 2.0 * p.start_jitter_min * 60.0
+        if np.any(np.diff(hours) <= 0) or (len(gap_s) and gap_s.min() < p.patrol_budget_s):
+            # A patrol could start before the previous one has ended (one robot, one patrol at a time).
+            msg = describe("patrol windows overlap", file="manifests/observation/patrol.json",
+                           field="patrol_hours/start_jitter_min",
+                           expected="increasing hours at least 2 x jitter + patrol_budget_s apart",
+                           found=f"hours {list(p.patrol_hours)}, jitter {p.start_jitter_min} min")
+            raise ConfigError(msg)
         if p.dock != "navigable_medoid":
             msg = describe("unknown dock rule", file="manifests/observation/patrol.json", field="dock",
                            expected="navigable_medoid", found=p.dock)

@@ -187,6 +187,17 @@ def test_schedule_is_authored_and_keyed_by_household():
     assert not np.array_equal(t, patrol.patrol_schedule(params, 1, "hh_b", 3))
 
 
+def test_overlapping_patrol_windows_are_refused():
+    """One robot patrols once at a time: jittered windows of consecutive patrols may not overlap."""
+    from evoworld_build.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="patrol windows overlap"):
+        patrol.PatrolParams.from_manifest({"patrol_hours": [8.0, 11.0], "start_jitter_min": 90.0})
+    with pytest.raises(ConfigError, match="patrol windows overlap"):
+        patrol.PatrolParams.from_manifest({"patrol_hours": [14.0, 8.0]})
+    assert patrol.PatrolParams.from_manifest({"patrol_hours": [8.0, 14.0], "start_jitter_min": 170.0})
+
+
 def test_routes_follow_geodesics_within_budget(index, shared, result):
     _, params, pmap = shared
     for r in result.routes:
