@@ -126,9 +126,8 @@ class PatrolParams:
                            file="manifests/observation/patrol.json", field="speed_m_s/inspect_s/patrol_budget_s",
                            expected="> 0", found=(p.speed_m_s, p.inspect_s, p.patrol_budget_s))
             raise ConfigError(msg)
-        hours = np.asarray(p.patrol_hours, dtype=np.float64)
-        gap_s = np.diff(hours) * 3600.0 - 2.0 * p.start_jitter_min * 60.0
-        if np.any(np.diff(hours) <= 0) or (len(gap_s) and gap_s.min() < p.patrol_budget_s):
+        step_s = np.diff(np.asarray(p.patrol_hours, dtype=np.float64)) * 3600.0
+        if np.any(step_s <= 0) or np.any(step_s - 2.0 * p.start_jitter_min * 60.0 < p.patrol_budget_s):
             # A patrol could start before the previous one has ended (one robot, one patrol at a time).
             msg = describe("patrol windows overlap", file="manifests/observation/patrol.json",
                            field="patrol_hours/start_jitter_min",
@@ -818,8 +817,8 @@ def patrol_worlds(index: SceneIndex, timelines: Mapping[str, WorldTimeline], *, 
 
     The worlds are independent given the shared public map, so each is patrolled in its
     own forked worker (``workers``: default one per world up to the usable CPUs, or 1
-    inside :func:`single_process`; 1 or a platform without ``fork`` runs them in turn). The map and the viewpoint geometry are
-    built once, before forking, and inherited. Results are identical either way: every
+    inside :func:`single_process`; 1 or a platform without ``fork`` runs them in turn). The
+    map and the viewpoint geometry are built once, before forking, and inherited. Results are identical either way: every
     random draw is keyed by the view, never by the process or the order.
     """
     import multiprocessing as mp

@@ -817,19 +817,27 @@ def _with_rows(table: pa.Table, rel: str, first_row: int) -> pa.Table:
         "_row", pa.array(np.arange(first_row, first_row + n), pa.int64()))
 
 
-def _scene_slice(public_dir: Path, private_dir: Path, chunks: Sequence[Chunk]) -> dict[str, pa.Table | None]:
-    """One scene's rows of the written release, read back by row group (with ``_file``/``_row``)."""
+def _scene_slice(public_dir: Path, private_dir: Path,
+                 chunks: Sequence[Chunk]) -> tuple[dict[str, pa.Table | None], dict[str, pa.Table]]:
+    """One scene's rows of the written release, read back by row group: the public, history
+    (with ``_file``/``_row``) and private tables, and the scene's rows of each public file as
+    written (by file; whole-file scans such as the private-id scan read these instead of the
+    files: every row of a shard belongs to one scene, so the slices together scan each row
+    once, against its own scene's private ids, and no scene reads the other scenes' rows)."""
     import pyarrow.parquet as pq
 
     parts: dict[str, list[pa.Table]] = {"public": [], "history": [], "private": []}
+    raw: dict[str, list[pa.Table]] = {}
     for c in chunks:
         root = public_dir if c.tree == "public" else private_dir
         t = pq.ParquetFile(root / c.rel).read_row_group(c.row_group)
         if c.tree == "private":
             parts["private"].append(t)
         else:
+            raw.setdefault(c.rel, []).append(t)
             parts["history" if c.config == HISTORY else "public"].append(_with_rows(t, c.rel, c.first_row))
-    return {k: pa.concat_tables(v, promote_options="permissive") if v else None for k, v in parts.items()}
+    tables = {k: pa.concat_tables(v, promote_options="permissive") if v else None for k, v in parts.items()}
+    return tables, {rel: pa.concat_tables(ts) for rel, ts in raw.items()}
 
 
 def _empty_public(schema: str) -> pa.Table:
@@ -871,32 +879,12 @@ def _run_checks(inp: Any, names: Sequence[str]) -> tuple[pa.Table | None, list[d
     return (rep.table() if rep.rows else None), [s.to_dict() for s in rep.summary]
 
 
-def _rows_by_file(sl: dict[str, pa.Table | None]) -> dict[str, pa.Table]:
-    """The slice's rows of each public file, as written (no ``_file``/``_row``).
-
-    Whole-file scans (the private-id scan) read these instead of the files: every row of a
-    shard belongs to exactly one scene, so the slices together still scan each row once,
-    against its own scene's private ids, and no scene reads the other scenes' rows (which
-    made the release audit grow with scenes x release size).
-    """
-    out: dict[str, pa.Table] = {}
-    for key in ("public", "history"):
-        t = sl[key]
-        if t is None:
-            continue
-        files = t.column("_file")
-        for rel in pc.unique(files).to_pylist():
-            part = t.filter(pc.equal(files, rel)).drop_columns(["_file", "_row"])
-            out[rel] = pa.concat_tables([out[rel], part]) if rel in out else part
-    return out
-
-
 def _audit_scene_slice(task: tuple) -> tuple[pa.Table | None, list[dict[str, Any]]]:
     """:data:`RELEASE_ROW_CHECKS` on one scene's rows of the written release (a process-pool task)."""
     from audits import inputs as ai
 
     public_dir, private_dir, sid, chunks, root_seed, files = task
-    sl = _scene_slice(public_dir, private_dir, chunks)
+    sl, raw = _scene_slice(public_dir, private_dir, chunks)
     if sl["public"] is None:
         return None, []
     rels = {c.rel for c in chunks if c.tree == "public"}
@@ -907,7 +895,7 @@ def _audit_scene_slice(task: tuple) -> tuple[pa.Table | None, list[dict[str, Any
         private=sl["private"] if sl["private"] is not None else schemas.empty_table("episode_private"),
         history=sl["history"] if sl["history"] is not None else _empty_public("observation"),
         files=[f for f in files if f.rel in rels], scenes={sid: scene}, release_manifest=None,
-        private_root=private_dir, raw=_rows_by_file(sl))
+        private_root=private_dir, raw=raw)
     return _run_checks(inp, RELEASE_ROW_CHECKS)
 
 
@@ -921,16 +909,12 @@ def _map_ordered(fn: Callable[[Any], Any], tasks: Sequence[Any], workers: int | 
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor
 
-    with ProcessPoolExecutor(max_workers=min(workers, len(tasks)), mp_context=mp.get_context("spawn"),
-                             initializer=_one_thread) as pool:
-        yield from pool.map(fn, tasks)
-
-
-def _one_thread() -> None:
-    """Pool worker: native math libraries on one thread (the pool already uses every core)."""
     from .scale import limit_native_threads
 
-    limit_native_threads()
+    # The pool already uses every core: native math libraries on one thread in each worker.
+    with ProcessPoolExecutor(max_workers=min(workers, len(tasks)), mp_context=mp.get_context("spawn"),
+                             initializer=limit_native_threads) as pool:
+        yield from pool.map(fn, tasks)
 
 
 def audit_release(public_dir: Path, private_dir: Path, layout: ShardLayout, root_seed: int,
