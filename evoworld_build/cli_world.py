@@ -1,5 +1,5 @@
-"""``evoworld world generate|report``: thin click wrappers over :mod:`household`, :mod:`worlds`
-and :mod:`world_report`.
+"""``evoworld world generate|report|ceiling``: thin click wrappers over :mod:`household`, :mod:`worlds`
+and :mod:`world_report` (and :mod:`ceiling`).
 
 Wire with ``("evoworld_build.cli_world", "world_group")`` in ``cli.SUBCOMMANDS``.
 """
@@ -97,6 +97,28 @@ def report_cmd(scene_id, seed, days, priors_path, shift, out, grounding, with_sh
                    f"threshold {row['threshold']}  {row['detail'][:150]}")
     click.echo(f"inputs: {inp.notes['space']}; priors {inp.notes['priors']}")
     click.echo(f"wrote {out / 'report.json'}")
+
+
+@world_group.command("ceiling")
+@click.option("--build", "build", required=True, type=click.Path(exists=True, file_okay=False, path_type=Path),
+              help="Build folder (build-scene --out, or one scene folder in it).")
+@click.option("--json", "json_out", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Also write the report here (private: it is computed from the true world states).")
+def ceiling_cmd(build: Path, json_out: Path | None) -> None:
+    """How far any belief could beat Last Seen in each world of a build (reads private truth).
+
+    Scores Last Seen, a clock table fitted on the world's truth and next-state knowledge on
+    the build's N1-N4 episodes. A routine gain no larger than the random gain means no agent
+    can show the paper's paired-world pattern on this build.
+    """
+    from . import ceiling
+    from .parquet_io import atomic_write_json
+
+    rep = ceiling.ceiling(build)
+    click.echo(ceiling.format_ceiling(rep))
+    if json_out is not None:
+        atomic_write_json(json_out, rep)
+        click.echo(f"wrote {json_out}")
 
 
 def _jsonable(x):

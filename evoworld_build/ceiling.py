@@ -1,0 +1,225 @@
+"""The paired-world ceiling: how far could any belief beat Last Seen in each world?
+
+A maintainer's diagnostic of a build. It reads PRIVATE world events, so its output is private
+like the build's ``private/`` tree. The paper's paired-world pattern is that a belief gains
+much more over Last Seen in routine worlds than in random ones. That pattern can only appear
+when the routine world's changes are more predictable from the public history than the
+random world's. This module measures that bound directly, in seconds, without running an
+agent.
+
+For every N1-N4 episode of the build (all splits), ``s_last`` is the target's last positive
+sighting in the world's public patrol log before the query. Each predictor names one state;
+it is scored against the episode's true state:
+
+- ``last_seen``: ``s_last``.
+- ``clock_table``: the most frequent true state given (object, ``s_last``, hour bin of the
+  sighting, hour bin of the query). It is counted on a time grid of the same world's truth
+  over the whole horizon, so it is an in-sample upper bound for calendar-conditioned beliefs
+  (the reference belief's rho, relocation and analogue tables condition on these keys).
+- ``next_state``: scored on changed episodes only (true state != ``s_last``). It is the most
+  frequent next placed state after ``s_last`` in the world's events: what knowing the
+  sequence, but not the time, names.
+
+``gain = clock_table - last_seen`` per world. If the routine gain is no larger than the
+random gain, no agent can show the paper's pattern on this build. The generator, not the
+agent, is then what to change.
+"""
+
+from __future__ import annotations
+
+import bisect
+import itertools
+from collections import Counter, defaultdict
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import evaluator, parquet_io
+from . import params as manifest_params
+from .errors import EvaluationError, describe
+
+PROTOCOLS = ("N1", "N2", "N3", "N4")
+VARIANTS = ("static", "routine", "random")
+SPLITS = ("train", "val", "test")
+DAY_S = 86400.0
+CARRIED = "carried"
+
+
+@dataclass(frozen=True)
+class CeilingParams:
+    """Grid and bins of the clock table (``manifests/household/definitions.json``)."""
+
+    grid_s: float
+    grid_hours: tuple[float, float]
+    hour_bin_h: float
+
+    @classmethod
+    def from_manifest(cls) -> CeilingParams:
+        d = manifest_params.values("household/definitions")
+        return cls(float(d["ceiling_grid_s"]), tuple(float(x) for x in d["ceiling_grid_hours"]),
+                   float(d["ceiling_hour_bin_h"]))
+
+    def hour_bin(self, t: float) -> int:
+        return int(((float(t) % DAY_S) / 3600.0) // self.hour_bin_h)
+
+
+class Timeline:
+    """One object's true placed state over time, from its world events (time-sorted)."""
+
+    def __init__(self, t: np.ndarray, first_from: str, to_state: np.ndarray):
+        self.t, self.first_from, self.to_state = t, first_from, to_state
+
+    def at(self, t: float) -> str:
+        j = bisect.bisect_right(self.t, t) - 1
+        return self.first_from if j < 0 else str(self.to_state[j])
+
+
+def timelines(events: Any) -> dict[str, Timeline]:
+    """Object id -> :class:`Timeline` of a world_event table (objects without events are absent)."""
+    df = events.select(["t", "object_id", "from_state", "to_state"]).to_pandas().sort_values("t", kind="stable")
+    return {o: Timeline(g.t.to_numpy(), str(g.from_state.iloc[0]), g.to_state.to_numpy())
+            for o, g in df.groupby("object_id", sort=True)}
+
+
+def sightings(observations: Any) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Object id -> (times, states) of its positive public sightings, time-sorted."""
+    df = observations.select(["t", "object_id", "state_id", "outcome"]).to_pandas()
+    df = df[(df.outcome == "seen") & df.state_id.notna()].sort_values("t", kind="stable")
+    return {o: (g.t.to_numpy(), g.state_id.to_numpy()) for o, g in df.groupby("object_id", sort=True)}
+
+
+def last_sighting(sight: tuple[np.ndarray, np.ndarray] | None, t: float) -> tuple[float, str] | None:
+    if sight is None:
+        return None
+    i = bisect.bisect_right(sight[0], t) - 1
+    return None if i < 0 else (float(sight[0][i]), str(sight[1][i]))
+
+
+def clock_table(tl: Mapping[str, Timeline], sight: Mapping[str, tuple[np.ndarray, np.ndarray]], days: int,
+                p: CeilingParams) -> dict[tuple, Counter]:
+    """(object, s_last, hour bin of the sighting, hour bin of t) -> counts of the true state at t."""
+    lo, hi = p.grid_hours
+    day_grid = np.arange(lo * 3600.0, hi * 3600.0, p.grid_s)
+    grid = np.concatenate([d * DAY_S + day_grid for d in range(days)])
+    table: dict[tuple, Counter] = defaultdict(Counter)
+    for o, s in sight.items():
+        if o not in tl:
+            continue
+        for t in grid:
+            last = last_sighting(s, t)
+            if last is None:
+                continue
+            y = tl[o].at(t)
+            if y != CARRIED:
+                table[(o, last[1], p.hour_bin(last[0]), p.hour_bin(t))][y] += 1
+    return table
+
+
+def next_states(tl: Mapping[str, Timeline]) -> dict[tuple[str, str], Counter]:
+    """(object, placed state) -> counts of the next different placed state (carried spells skipped)."""
+    out: dict[tuple[str, str], Counter] = defaultdict(Counter)
+    for o, line in tl.items():
+        seq = [line.first_from, *[str(s) for s in line.to_state if s != CARRIED]]
+        for a, b in itertools.pairwise(seq):
+            if a != b:
+                out[(o, a)][b] += 1
+    return out
+
+
+def _mode(c: Counter | None) -> str | None:
+    return min(c.items(), key=lambda kv: (-kv[1], kv[0]))[0] if c else None
+
+
+def score_world(episodes: Sequence[tuple[str, float, str, str]], tl: Mapping[str, Timeline],
+                sight: Mapping[str, tuple[np.ndarray, np.ndarray]], days: int,
+                p: CeilingParams) -> dict[str, Counter]:
+    """Hit counts per stratum ('all', each mobility, 'changed') of one world's episodes.
+
+    ``episodes``: (object id, query time, true state, mobility).
+    """
+    table = clock_table(tl, sight, days, p)
+    nxt = next_states(tl)
+    out: dict[str, Counter] = defaultdict(Counter)
+    for obj, tq, truth, mobility in episodes:
+        last = last_sighting(sight.get(obj), tq)
+        if last is None:
+            continue
+        t_last, s_last = last
+        clock = _mode(table.get((obj, s_last, p.hour_bin(t_last), p.hour_bin(tq)))) or s_last
+        for stratum in ("all", mobility):
+            out[stratum]["n"] += 1
+            out[stratum]["last_seen"] += s_last == truth
+            out[stratum]["clock_table"] += clock == truth
+        if s_last != truth:
+            out["changed"]["n"] += 1
+            out["changed"]["clock_table"] += clock == truth
+            out["changed"]["next_state"] += _mode(nxt.get((obj, s_last))) == truth
+    return out
+
+
+def _episodes_by_world(scene_dir: Path) -> dict[str, list[tuple[str, float, str, str]]]:
+    out: dict[str, list[tuple[str, float, str, str]]] = defaultdict(list)
+    for split in SPLITS:
+        eps = evaluator.load_episodes(scene_dir, split, PROTOCOLS, with_history=False)
+        for row in eps.public:
+            priv = eps.private[row["episode_id"]]
+            out[str(priv["world_variant"])].append((str(row["object_id"]), float(row["query_time"]),
+                                                    str(priv["current_state"]), str(priv["mobility"])))
+    return out
+
+
+def _stage_table(path: Path, schema: str) -> Any:
+    if not path.is_file():
+        msg = describe("build folder lacks a stage output the ceiling needs", file=path,
+                       expected="a complete build (evoworld build-scene)", found="missing", fix="rebuild the scene")
+        raise EvaluationError(msg)
+    return parquet_io.read_table(path, schema=schema)
+
+
+def ceiling(build_dir: str | Path, params: CeilingParams | None = None) -> dict[str, Any]:
+    """The ceiling report of every scene of a build, pooled: per world, hits per stratum and predictor."""
+    p = params or CeilingParams.from_manifest()
+    days = int(manifest_params.value("build/default", "days"))
+    pooled: dict[str, dict[str, Counter]] = {v: defaultdict(Counter) for v in VARIANTS}
+    scenes = []
+    for sd in evaluator.scene_dirs(build_dir):
+        scenes.append(sd.name)
+        by_world = _episodes_by_world(sd)
+        for v in VARIANTS:
+            events = _stage_table(sd / "stages" / "worlds" / "worlds" / f"{v}.parquet", "world_event")
+            obs = _stage_table(sd / "stages" / "patrol" / "public" / f"{v}.parquet", "observation")
+            for stratum, c in score_world(by_world.get(v, []), timelines(events), sightings(obs), days, p).items():
+                pooled[v][stratum].update(c)
+    worlds = {v: {s: _rates(c) for s, c in sorted(strata.items())} for v, strata in pooled.items()}
+    gains = {v: _gain(w.get("all")) for v, w in worlds.items()}
+    return {"scenes": scenes, "params": {"grid_s": p.grid_s, "grid_hours": list(p.grid_hours),
+                                         "hour_bin_h": p.hour_bin_h}, "worlds": worlds, "gain": gains}
+
+
+def _rates(c: Counter) -> dict[str, Any]:
+    n = int(c["n"])
+    return {"n": n, **{k: round(100.0 * c[k] / n, 1) if n else None for k in sorted(c) if k != "n"}}
+
+
+def _gain(row: Mapping[str, Any] | None) -> float | None:
+    if not row or row.get("clock_table") is None:
+        return None
+    return round(float(row["clock_table"]) - float(row["last_seen"]), 1)
+
+
+def format_ceiling(rep: Mapping[str, Any]) -> str:
+    """Plain-text table: one line per world and stratum (Top-1 %, episodes)."""
+    lines = [f"paired-world ceiling over {', '.join(rep['scenes'])} (N1-N4, every split; reads private truth)",
+             f"{'world':8s} {'stratum':10s} {'n':>6s} {'last_seen':>9s} {'clock_table':>11s} {'next_state':>10s}"]
+    for v, strata in rep["worlds"].items():
+        for s, row in strata.items():
+            cells = [f"{row.get(k):>{w}}" if row.get(k) is not None else f"{'-':>{w}}"
+                     for k, w in (("last_seen", 9), ("clock_table", 11), ("next_state", 10))]
+            lines.append(f"{v:8s} {s:10s} {row['n']:>6d} " + " ".join(cells))
+    g = rep["gain"]
+    lines.append("gain of the clock table over Last Seen (points): "
+                 + ", ".join(f"{v} {g[v]:+.1f}" if g[v] is not None else f"{v} -" for v in VARIANTS))
+    return "\n".join(lines)
