@@ -124,10 +124,16 @@ def private_columns(inp: AuditInputs) -> list[dict[str, Any]]:
 
 
 def _private_tokens(inp: AuditInputs) -> set[str]:
+    """World ids, slot ids and resident ids: values no public file may hold.
+
+    Residents appear in public activity rows only under their public tokens (``rs_...``); the
+    private resident id (``res_...``, the world events' actor) would link them to the truth.
+    """
     tokens = set()
     for sd in inp.scenes.values():
         tokens.update(sd.world_ids.values())
         tokens.update(sd.index.slots.slot_id.tolist())
+        tokens.update(str(r["resident_id"]) for r in sd.profile.get("residents", ()))
     if inp.private.num_rows:
         tokens.update(inp.private["world_id"].to_pylist())
     return {t for t in tokens if t}

@@ -374,3 +374,29 @@ def test_null_permutes_a_query_level_label_query_by_query():
     varying[1::3] = "other"
     rows = _null_permutations(varying, query, 40, 3, g)
     assert any(not (varying[p].reshape(40, 3) == varying[p].reshape(40, 3)[:, :1]).all() for p in rows)
+
+
+def test_private_resident_id_in_a_public_history_row_is_named(tmp_path):
+    """Resident ids are private tokens: a build whose public history holds one fails private_values."""
+    import shutil
+
+    import pyarrow as pa
+
+    from evoworld_build import params, parquet_io
+    from tests.evaluation_fixtures import built_scene
+
+    seed = int(params.value("build/default", "dev_root_seed"))
+    scene = tmp_path / built_scene().name
+    shutil.copytree(built_scene(), scene)
+    clean = runner.run(inputs.load_build(scene, seed), ["private_values"])
+    assert clean.passed, runner.format_table(clean)
+    resident = parquet_io.read_json(scene / "stages" / "worlds" / "household_profile.json")["residents"][0]["resident_id"]
+    path = sorted((scene / "public" / "train" / "history").glob("*.parquet"))[0]
+    t = pq.read_table(path)
+    ids = t["frame_id"].to_pylist()
+    ids[len(ids) // 2] = resident
+    pq.write_table(t.set_column(t.column_names.index("frame_id"), "frame_id",
+                                pa.array(ids, t.schema.field("frame_id").type)), path)
+    report = runner.run(inputs.load_build(scene, seed), ["private_values"])
+    assert not report.passed
+    assert any(resident in (s.first_failure or "") for s in report.summary if not s.passed), runner.format_table(report)
