@@ -20,9 +20,22 @@ it is scored against the episode's true state:
   frequent next placed state after ``s_last`` in the world's events: what knowing the
   sequence, but not the time, names.
 
-``gain = clock_table - last_seen`` per world. If the routine gain is no larger than the
-random gain, no agent can show the paper's pattern on this build. The generator, not the
-agent, is then what to change.
+Two numbers summarise a build:
+
+- ``gain = clock_table - last_seen`` per world: what calendar knowledge adds to a Top-1 guess.
+- ``sequence_gap``: routine minus random ``next_state`` on changed episodes. When the target has
+  moved, this is how much better the routine world's sequence names where it went. N2-N4
+  allow several inspections, so a belief's navigation gain also depends on how it ranks
+  the alternatives, not only on its Top-1 guess.
+
+Neither number predicts navigation SR on its own. The house matters too: in a small house
+the shared planner reaches most candidates within the budget whatever the belief. Measured
+with validate-solvability on the default seed, with Reference minus Last Seen SR (both
+through the shared planner, routine / random):
+
+- evo-house-003 (4 residents): sequence gap +3, SR gains +4.9 / +4.3;
+- evo-house-003 drawn with 1 resident: gap +8, gains -0.6 / +5.0;
+- evo-house-008 (1 resident, 8 rooms): gap +12, gains +7.7 / +1.5.
 """
 
 from __future__ import annotations
@@ -195,8 +208,11 @@ def ceiling(build_dir: str | Path, params: CeilingParams | None = None) -> dict[
                 pooled[v][stratum].update(c)
     worlds = {v: {s: _rates(c) for s, c in sorted(strata.items())} for v, strata in pooled.items()}
     gains = {v: _gain(w.get("all")) for v, w in worlds.items()}
+    seq = [worlds[v].get("changed", {}).get("next_state") for v in ("routine", "random")]
+    gap = None if None in seq else round(float(seq[0]) - float(seq[1]), 1)
     return {"scenes": scenes, "params": {"grid_s": p.grid_s, "grid_hours": list(p.grid_hours),
-                                         "hour_bin_h": p.hour_bin_h}, "worlds": worlds, "gain": gains}
+                                         "hour_bin_h": p.hour_bin_h}, "worlds": worlds, "gain": gains,
+            "sequence_gap": gap}
 
 
 def _rates(c: Counter) -> dict[str, Any]:
@@ -222,4 +238,7 @@ def format_ceiling(rep: Mapping[str, Any]) -> str:
     g = rep["gain"]
     lines.append("gain of the clock table over Last Seen (points): "
                  + ", ".join(f"{v} {g[v]:+.1f}" if g[v] is not None else f"{v} -" for v in VARIANTS))
+    gap = rep.get("sequence_gap")
+    lines.append("sequence gap (next_state on changed episodes, routine - random): "
+                 + (f"{gap:+.1f} points" if gap is not None else "-"))
     return "\n".join(lines)

@@ -108,8 +108,8 @@ def ceiling_cmd(build: Path, json_out: Path | None) -> None:
     """How far any belief could beat Last Seen in each world of a build (reads private truth).
 
     Scores Last Seen, a clock table fitted on the world's truth and next-state knowledge on
-    the build's N1-N4 episodes. A routine gain no larger than the random gain means no agent
-    can show the paper's paired-world pattern on this build.
+    the build's N1-N4 episodes, and prints the routine - random sequence gap: with a small gap
+    the paired-world SR pattern has little room to show on this build.
     """
     from . import ceiling
     from .parquet_io import atomic_write_json

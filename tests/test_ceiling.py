@@ -72,6 +72,8 @@ def test_ceiling_of_a_real_build_scores_every_navigation_episode():
         assert rep["worlds"][v]["all"]["n"] == n_eps[v] > 0
         for row in rep["worlds"][v].values():
             assert all(0.0 <= x <= 100.0 for k, x in row.items() if k != "n" and x is not None)
+    seq = [rep["worlds"][v]["changed"]["next_state"] for v in ("routine", "random")]
+    assert rep["sequence_gap"] == pytest.approx(seq[0] - seq[1], abs=0.051)
     # the static world has no events: the clock table can only repeat the last sighting
     assert rep["gain"]["static"] == 0.0
     # moving worlds: the table is fitted on the truth, so it never does worse than Last Seen by much
@@ -83,6 +85,7 @@ def test_cli_prints_the_table_and_names_a_missing_stage(tmp_path):
     result = CliRunner().invoke(cli.main, ["world", "ceiling", "--build", str(scene), "--json", str(tmp_path / "c.json")])
     assert result.exit_code == 0, result.output
     assert "gain of the clock table over Last Seen" in result.output
+    assert "sequence gap" in result.output
     assert (tmp_path / "c.json").is_file()
     broken = tmp_path / "broken" / scene.name
     shutil.copytree(scene, broken, ignore=shutil.ignore_patterns("random.parquet"))
