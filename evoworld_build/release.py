@@ -35,7 +35,7 @@ import json
 import os
 import re
 import shutil
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -982,7 +982,13 @@ def release_solvability(builds: Sequence[SceneBuild], work: Path, *, root_seed: 
     sample of train and val; the reference agent and the baselines on a paired sample of
     the test split, fitted on the scenes' public train shards. The scene builds are linked
     into ``work/scenes`` so that nothing else in the staging folder is read; the run logs
-    (they name true states) stay in ``work``. Raises :class:`AuditError` when the gate fails.
+    (they name true states) stay in ``work``.
+
+    Episodes the oracle cannot solve are invalid simulator episodes: they are listed in
+    ``gate.unsolvable_excluded`` for :func:`make_release` to exclude with their pair groups
+    (the paper excludes them). Raises :class:`AuditError` when the gate checked nothing or
+    when they are more than ``oracle_unsolvable_max_share`` of the checked episodes (a build
+    bug, not a few awkward placements).
     """
     from . import solvability as gate
 
@@ -995,8 +1001,46 @@ def release_solvability(builds: Sequence[SceneBuild], work: Path, *, root_seed: 
     sample = gate.gate_sample_default()
     rep = gate.validate(scenes, work / "report", split="test", limit=sample, root_seed=root_seed,
                         oracle_split_limits={"train": sample, "val": sample, "test": None}, echo=echo)
-    gate.require_gate(rep, work / "report")
+    bad = unsolvable_to_exclude(rep["gate"], float(release_params()["oracle_unsolvable_max_share"]))
+    if bad is None:
+        gate.require_gate(rep, work / "report")
+    rep["gate"]["unsolvable_excluded"] = bad
     return rep
+
+
+def unsolvable_to_exclude(gate: Mapping[str, Any], max_share: float) -> list[str] | None:
+    """The gate's unsolved episode ids when the release may exclude them; None when the gate
+    fails outright (nothing checked, or more than ``max_share`` of the checked episodes)."""
+    if gate["passed"]:
+        return []
+    if not gate["failures"] or len(gate["failures"]) > max_share * gate["episodes"]:
+        return None
+    return sorted(f["episode_id"] for f in gate["failures"])
+
+
+#: Exclusion reason of the episodes Oracle Current State cannot solve (and of their pair groups).
+UNSOLVABLE = "solvability_oracle"
+
+
+def unsolvable_exclusions(builds: Sequence[SceneBuild], episode_ids: set[str]) -> dict[str, str]:
+    """Every episode of a pair group holding one of ``episode_ids``, with :data:`UNSOLVABLE`."""
+    import pyarrow.parquet as pq
+
+    if not episode_ids:
+        return {}
+    out: dict[str, str] = {}
+    for sb in builds:
+        groups: dict[str, list[str]] = {}
+        for path in sorted((Path(sb.folder) / "public").glob("*/*/*.parquet")):
+            if path.parent.name == HISTORY:
+                continue
+            t = pq.read_table(path, columns=["episode_id", "pair_group_id"])
+            for e, g in zip(t["episode_id"].to_pylist(), t["pair_group_id"].to_pylist(), strict=True):
+                groups.setdefault(g, []).append(e)
+        for members in groups.values():
+            if episode_ids.intersection(members):
+                out.update(dict.fromkeys(members, UNSOLVABLE))
+    return dict(sorted(out.items()))
 
 
 PARTIAL_DONE = "_release_written.json"
@@ -1060,6 +1104,11 @@ def make_release(version: str, out: Path, builds: Sequence[SceneBuild], *, root_
         audits[sb.scene_id] = sb.audit if sb.audit is not None else audit_scene(sb, root_seed)
         excluded.update(audits[sb.scene_id].excluded)
         echo(f"  {sb.scene_id}: {len(audits[sb.scene_id].excluded)} episodes excluded with their pair groups")
+    unsolvable = set((solvability or {}).get("gate", {}).get("unsolvable_excluded") or ())
+    for e, reason in unsolvable_exclusions(builds, unsolvable).items():
+        excluded.setdefault(e, reason)
+    if unsolvable:
+        echo(f"  {len(unsolvable)} episodes the oracle cannot solve excluded with their pair groups")
     on_step("scene audits")
     n_total = sum(a.episodes for a in audits.values())
     if n_total and len(excluded) >= n_total:

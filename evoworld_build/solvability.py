@@ -919,11 +919,18 @@ def format_loso(loso: Mapping[str, Any], temporal: Mapping[str, Any] | None) -> 
 def card_section(report: Mapping[str, Any]) -> list[str]:
     """Dataset-card lines (Markdown) summarizing a solvability report (aggregates only)."""
     g = report["gate"]
+    n_bad = len(g.get("unsolvable_excluded") or ())
+    verdict = "passed" if g["passed"] else (f"passed after excluding {n_bad} unsolvable episodes" if n_bad else "FAILED")
     lines = ["## Solvability and baselines", "",
              f"Oracle Current State (a diagnostic that reads the private true state, excluded from rankings) "
              f"solved {g['solved']} of {g['episodes']} retained navigation episodes "
              f"({_scope(g)}"
-             f"; gate {'passed' if g['passed'] else 'FAILED'}).", ""]
+             f"; gate {verdict}).", ""]
+    if n_bad:
+        lines += [f"The {n_bad} episodes it could not solve through the agent's actions are invalid simulator "
+                  "episodes (e.g. an N1 target on a part of a large receptacle that its three inspections do not "
+                  "show); they are excluded from this release with their pair groups and counted in the audit "
+                  "summary under `solvability_oracle`.", ""]
     if report.get("reference_share_solved") is not None:
         lines += [f"The reference belief agent solves {100 * report['reference_share_solved']:.2f}% of the "
                   f"scored sample ({report.get('sample', {}).get('episodes')} episodes of split "

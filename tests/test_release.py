@@ -254,3 +254,43 @@ def test_release_written_by_two_pool_workers_is_byte_identical(built, tmp_path):
     assert digest(res.public_dir) == digest(pub)
     a, b = digest(res.private_dir / "data"), digest(priv / "data")
     assert a == b and a
+
+
+def test_unsolvable_episode_excludes_its_whole_pair_group():
+    """An episode the oracle cannot solve takes every episode of its pair group out of the
+    release (all three worlds), and nothing else."""
+    from tests.evaluation_fixtures import built_scene
+
+    scene = built_scene()
+    sb = release.SceneBuild(scene.name, scene, "sha256:test")
+    rows = pq.read_table(sorted((scene / "public" / "test" / "N1").glob("*.parquet"))[0],
+                         columns=["episode_id", "pair_group_id"]).to_pylist()
+    bad = rows[0]
+    group = {r["episode_id"] for r in rows if r["pair_group_id"] == bad["pair_group_id"]}
+    out = release.unsolvable_exclusions([sb], {bad["episode_id"]})
+    assert set(out) == group and len(group) == 3
+    assert set(out.values()) == {release.UNSOLVABLE}
+    assert release.unsolvable_exclusions([sb], set()) == {}
+
+
+def test_card_says_how_many_unsolvable_episodes_were_excluded():
+    from evoworld_build import solvability
+
+    gate = {"solved": 98, "episodes": 100, "passed": False, "splits": ["test"], "sampled_per_protocol": None,
+            "failures": [{"episode_id": "ep_a"}, {"episode_id": "ep_b"}], "unsolvable_excluded": ["ep_a", "ep_b"]}
+    text = "\n".join(solvability.card_section({"gate": gate, "tables": {}}))
+    assert "passed after excluding 2 unsolvable episodes" in text
+    assert "solvability_oracle" in text
+    gate["unsolvable_excluded"] = []
+    assert "gate FAILED" in "\n".join(solvability.card_section({"gate": gate, "tables": {}}))
+
+
+def test_release_gate_excludes_a_few_unsolvable_episodes_and_fails_on_many():
+    ok = {"passed": True, "episodes": 100, "failures": []}
+    assert release.unsolvable_to_exclude(ok, 0.02) == []
+    few = {"passed": False, "episodes": 100, "failures": [{"episode_id": "ep_b"}, {"episode_id": "ep_a"}]}
+    assert release.unsolvable_to_exclude(few, 0.02) == ["ep_a", "ep_b"]
+    many = {"passed": False, "episodes": 100, "failures": [{"episode_id": f"ep_{i}"} for i in range(3)]}
+    assert release.unsolvable_to_exclude(many, 0.02) is None
+    nothing_checked = {"passed": False, "episodes": 0, "failures": []}
+    assert release.unsolvable_to_exclude(nothing_checked, 0.02) is None
