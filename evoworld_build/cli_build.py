@@ -120,6 +120,7 @@ def build_scene(scene_id: str | None, out: Path | None, scene_root: Path | None,
 
         t0 = time.perf_counter()
         report["solvability"] = gate.build_report_section(scene_out, root_seed=root_seed, echo=click.echo)
+        gate.exclude_unsolvable(scene_out, report["solvability"])
         report["solvability_seconds"] = round(time.perf_counter() - t0, 3)
     atomic_write_json(scene_out / "build_report.json", report)
     atomic_write_json(scene_out / "build_manifest.json", build_manifest(scene_id, cfg, root_seed, result),
@@ -168,6 +169,9 @@ def _echo_solvability(section: dict | None) -> None:
     g = section["gate"]
     click.echo(f"  solvability gate: {'passed' if g['passed'] else 'FAILED'}: the oracle solved {g['solved']} of "
                f"{g['episodes']} episodes ({g['scope']})")
+    if g.get("unsolvable_excluded"):
+        click.echo(f"  {g['unsolvable_excluded']} episodes no agent can solve (invalid simulator episodes) were "
+                   f"removed with their pair groups: {g['episodes_excluded']} episodes")
     for row in section.get("paired_worlds", []):
         sr = " / ".join("-" if row.get(f"{v}_sr_pct") is None else f"{row[f'{v}_sr_pct']:.1f}"
                         for v in ("static", "routine", "random"))

@@ -156,6 +156,20 @@ def write_table(table: pa.Table, path: str | os.PathLike, *, schema: str, tree: 
     return Path(path)
 
 
+def drop_rows(path: str | os.PathLike, column: str, values: set[str]) -> int:
+    """Rewrite a Parquet file without the rows whose ``column`` is in ``values`` (schema and
+    stamped metadata kept, atomically); returns the rows dropped (0: the file is untouched)."""
+    import pyarrow.compute as pc
+
+    t = pq.read_table(path)
+    drop = pc.is_in(t[column], pa.array(sorted(values), t.schema.field(column).type))
+    n = int(pc.sum(drop).as_py() or 0)
+    if n:
+        with atomic_path(path) as tmp:
+            pq.write_table(t.filter(pc.invert(drop)), tmp, **_PARQUET_OPTS)
+    return n
+
+
 def read_table(path: str | os.PathLike, *, schema: str | None = None,
                config_hash: str | None = None) -> pa.Table:
     """Read a Parquet file written by :func:`write_table`, checking its stamp."""

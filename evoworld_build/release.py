@@ -1022,18 +1022,22 @@ def unsolvable_to_exclude(gate: Mapping[str, Any], max_share: float) -> list[str
 UNSOLVABLE = "solvability_oracle"
 
 
-def unsolvable_exclusions(builds: Sequence[SceneBuild], episode_ids: set[str]) -> dict[str, str]:
-    """Every episode of a pair group holding one of ``episode_ids``, with :data:`UNSOLVABLE`."""
+def _episode_shards(scene_dir: Path, tree: str) -> list[Path]:
+    """A build's episode shards of one tree (``<tree>/<split>/<family>/*.parquet``, no history)."""
+    return [p for p in sorted((Path(scene_dir) / tree).glob("*/*/*.parquet")) if p.parent.name != HISTORY]
+
+
+def unsolvable_exclusions(scene_dirs: Sequence[Path], episode_ids: set[str]) -> dict[str, str]:
+    """Every episode of a pair group holding one of ``episode_ids`` (in the builds
+    ``scene_dirs``), with :data:`UNSOLVABLE`."""
     import pyarrow.parquet as pq
 
     if not episode_ids:
         return {}
     out: dict[str, str] = {}
-    for sb in builds:
+    for scene_dir in scene_dirs:
         groups: dict[str, list[str]] = {}
-        for path in sorted((Path(sb.folder) / "public").glob("*/*/*.parquet")):
-            if path.parent.name == HISTORY:
-                continue
+        for path in _episode_shards(scene_dir, "public"):
             t = pq.read_table(path, columns=["episode_id", "pair_group_id"])
             for e, g in zip(t["episode_id"].to_pylist(), t["pair_group_id"].to_pylist(), strict=True):
                 groups.setdefault(g, []).append(e)
@@ -1041,6 +1045,17 @@ def unsolvable_exclusions(builds: Sequence[SceneBuild], episode_ids: set[str]) -
             if episode_ids.intersection(members):
                 out.update(dict.fromkeys(members, UNSOLVABLE))
     return dict(sorted(out.items()))
+
+
+def drop_episodes(scene_dir: Path, episode_ids: set[str]) -> int:
+    """Remove episodes from a build's published episode shards, public and private alike;
+    returns the public rows removed. History rows stay (evidence other episodes may cite)."""
+    n = 0
+    for tree in ("public", "private"):
+        for path in _episode_shards(scene_dir, tree):
+            dropped = parquet_io.drop_rows(path, "episode_id", episode_ids)
+            n += dropped if tree == "public" else 0
+    return n
 
 
 PARTIAL_DONE = "_release_written.json"
@@ -1105,7 +1120,7 @@ def make_release(version: str, out: Path, builds: Sequence[SceneBuild], *, root_
         excluded.update(audits[sb.scene_id].excluded)
         echo(f"  {sb.scene_id}: {len(audits[sb.scene_id].excluded)} episodes excluded with their pair groups")
     unsolvable = set((solvability or {}).get("gate", {}).get("unsolvable_excluded") or ())
-    for e, reason in unsolvable_exclusions(builds, unsolvable).items():
+    for e, reason in unsolvable_exclusions([b.folder for b in builds], unsolvable).items():
         excluded.setdefault(e, reason)
     if unsolvable:
         echo(f"  {len(unsolvable)} episodes the oracle cannot solve excluded with their pair groups")

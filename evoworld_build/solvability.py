@@ -749,6 +749,28 @@ def build_report_section(scene_dir: str | Path, *, root_seed: int, split: str = 
     return _jsonable(section)
 
 
+def exclude_unsolvable(scene_dir: str | Path, section: dict[str, Any]) -> int:
+    """Take a build's invalid simulator episodes out, as a release does; returns episodes removed.
+
+    When the gate's unsolved episodes are at most ``oracle_unsolvable_max_share`` of those it
+    checked, their pair groups are dropped from the published shards (public and private).
+    The section then records them, and its gate passes on what the build retains. Otherwise
+    nothing changes, and :func:`require_build_section` fails the build.
+    """
+    from . import release
+
+    g = section["gate"]
+    full = load_report(section["report"])["gate"]
+    bad = release.unsolvable_to_exclude(full, float(release.release_params()["oracle_unsolvable_max_share"]))
+    if not bad:
+        return 0
+    excluded = release.unsolvable_exclusions([Path(scene_dir)], set(bad))
+    release.drop_episodes(Path(scene_dir), set(excluded))
+    g.update(passed=True, unsolvable_excluded=len(bad), episodes_excluded=len(excluded),
+             episodes=g["episodes"] - len(bad))
+    return len(excluded)
+
+
 def require_build_section(section: Mapping[str, Any]) -> None:
     """Raise :class:`AuditError` when a build report's solvability gate failed (build exit 1)."""
     g = section["gate"]

@@ -262,15 +262,14 @@ def test_unsolvable_episode_excludes_its_whole_pair_group():
     from tests.evaluation_fixtures import built_scene
 
     scene = built_scene()
-    sb = release.SceneBuild(scene.name, scene, "sha256:test")
     rows = pq.read_table(sorted((scene / "public" / "test" / "N1").glob("*.parquet"))[0],
                          columns=["episode_id", "pair_group_id"]).to_pylist()
     bad = rows[0]
     group = {r["episode_id"] for r in rows if r["pair_group_id"] == bad["pair_group_id"]}
-    out = release.unsolvable_exclusions([sb], {bad["episode_id"]})
+    out = release.unsolvable_exclusions([scene], {bad["episode_id"]})
     assert set(out) == group and len(group) == 3
     assert set(out.values()) == {release.UNSOLVABLE}
-    assert release.unsolvable_exclusions([sb], set()) == {}
+    assert release.unsolvable_exclusions([scene], set()) == {}
 
 
 def test_card_says_how_many_unsolvable_episodes_were_excluded():
@@ -294,3 +293,36 @@ def test_release_gate_excludes_a_few_unsolvable_episodes_and_fails_on_many():
     assert release.unsolvable_to_exclude(many, 0.02) is None
     nothing_checked = {"passed": False, "episodes": 0, "failures": []}
     assert release.unsolvable_to_exclude(nothing_checked, 0.02) is None
+
+
+def test_build_drops_the_pair_groups_of_unsolvable_episodes(tmp_path):
+    """build-scene's gate: a few unsolvable episodes leave the published shards with their
+    pair groups (public and private alike) and the gate passes on what is retained."""
+    from evoworld_build import parquet_io, solvability
+    from tests.evaluation_fixtures import built_scene
+
+    scene = tmp_path / built_scene().name
+    shutil.copytree(built_scene(), scene, symlinks=True)
+    n1 = sorted((scene / "public" / "test" / "N1").glob("*.parquet"))[0]
+    rows = pq.read_table(n1, columns=["episode_id", "pair_group_id"]).to_pylist()
+    bad = rows[0]["episode_id"]
+    group = {r["episode_id"] for r in rows if r["pair_group_id"] == rows[0]["pair_group_id"]}
+    before = {t: sum(pq.read_metadata(p).num_rows for p in (scene / t).rglob("*.parquet")) for t in ("public", "private")}
+    parquet_io.atomic_write_json(tmp_path / "report.json", {"gate": {
+        "passed": False, "episodes": 100, "failures": [{"episode_id": bad}]}})
+    section = {"gate": {"passed": False, "solved": 99, "episodes": 100}, "report": str(tmp_path / "report.json")}
+    assert solvability.exclude_unsolvable(scene, section) == 3
+    assert section["gate"]["passed"] and section["gate"]["episodes"] == 99
+    after = {t: sum(pq.read_metadata(p).num_rows for p in (scene / t).rglob("*.parquet")) for t in ("public", "private")}
+    assert before["public"] - after["public"] == 3 == before["private"] - after["private"]
+    for tree in ("public", "private"):
+        left = {e for p in (scene / tree).rglob("*.parquet") if p.parent.name != "history"
+                for e in pq.read_table(p, columns=["episode_id"])["episode_id"].to_pylist()}
+        assert not left & group
+    # the stamped schema metadata survives the rewrite
+    assert parquet_io.read_table(n1, schema="episode_public").num_rows == len(rows) - 3
+    # too many failures: nothing is dropped and the gate stays failed
+    parquet_io.atomic_write_json(tmp_path / "report.json", {"gate": {
+        "passed": False, "episodes": 100, "failures": [{"episode_id": f"ep_{i}"} for i in range(5)]}})
+    section = {"gate": {"passed": False, "solved": 95, "episodes": 100}, "report": str(tmp_path / "report.json")}
+    assert solvability.exclude_unsolvable(scene, section) == 0 and not section["gate"]["passed"]
