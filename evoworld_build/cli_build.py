@@ -169,9 +169,9 @@ def _echo_solvability(section: dict | None) -> None:
     g = section["gate"]
     click.echo(f"  solvability gate: {'passed' if g['passed'] else 'FAILED'}: the oracle solved {g['solved']} of "
                f"{g['episodes']} episodes ({g['scope']})")
-    if g.get("unsolvable_excluded"):
-        click.echo(f"  {g['unsolvable_excluded']} episodes no agent can solve (invalid simulator episodes) were "
-                   f"removed with their pair groups: {g['episodes_excluded']} episodes")
+    if g.get("unsolvable_removed"):
+        click.echo(f"  {g['unsolvable_removed']} episodes no agent can solve (invalid simulator episodes) were "
+                   f"removed with their pair groups: {g['episodes_removed']} episodes")
     for row in section.get("paired_worlds", []):
         sr = " / ".join("-" if row.get(f"{v}_sr_pct") is None else f"{row[f'{v}_sr_pct']:.1f}"
                         for v in ("static", "routine", "random"))

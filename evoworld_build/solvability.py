@@ -766,7 +766,7 @@ def exclude_unsolvable(scene_dir: str | Path, section: dict[str, Any]) -> int:
         return 0
     excluded = release.unsolvable_exclusions([Path(scene_dir)], set(bad))
     release.drop_episodes(Path(scene_dir), set(excluded))
-    g.update(passed=True, unsolvable_excluded=len(bad), episodes_excluded=len(excluded),
+    g.update(passed=True, unsolvable_removed=len(bad), episodes_removed=len(excluded),
              episodes=g["episodes"] - len(bad))
     return len(excluded)
 

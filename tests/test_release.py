@@ -313,6 +313,7 @@ def test_build_drops_the_pair_groups_of_unsolvable_episodes(tmp_path):
     section = {"gate": {"passed": False, "solved": 99, "episodes": 100}, "report": str(tmp_path / "report.json")}
     assert solvability.exclude_unsolvable(scene, section) == 3
     assert section["gate"]["passed"] and section["gate"]["episodes"] == 99
+    assert (section["gate"]["unsolvable_removed"], section["gate"]["episodes_removed"]) == (1, 3)
     after = {t: sum(pq.read_metadata(p).num_rows for p in (scene / t).rglob("*.parquet")) for t in ("public", "private")}
     assert before["public"] - after["public"] == 3 == before["private"] - after["private"]
     for tree in ("public", "private"):
