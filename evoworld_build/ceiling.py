@@ -2,10 +2,9 @@
 
 A maintainer's diagnostic of a build. It reads PRIVATE world events, so its output is private
 like the build's ``private/`` tree. The paper's paired-world pattern is that a belief gains
-much more over Last Seen in routine worlds than in random ones. That pattern can only appear
-when the routine world's changes are more predictable from the public history than the
-random world's. This module measures that bound directly, in seconds, without running an
-agent.
+much more over Last Seen in routine worlds than in random ones. That pattern needs the routine
+world's changes to be more predictable from the public history than the random world's.
+This module measures how much more, from the truth, in seconds, without running an agent.
 
 For every N1-N4 episode of the build (all splits), ``s_last`` is the target's last positive
 sighting in the world's public patrol log before the query. Each predictor names one state;
