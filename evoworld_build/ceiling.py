@@ -32,9 +32,11 @@ the shared planner reaches most candidates within the budget whatever the belief
 with validate-solvability on the default seed, with Reference minus Last Seen SR (both
 through the shared planner, routine / random):
 
-- evo-house-003 (4 residents): sequence gap +3, SR gains +4.9 / +4.3;
+- evo-house-003 (default, 4 residents): sequence gap +3, SR gains +3.1 / +2.5;
 - evo-house-003 drawn with 1 resident: gap +8, gains -0.6 / +5.0;
-- evo-house-008 (1 resident, 8 rooms): gap +12, gains +7.7 / +1.5.
+- evo-house-006 (2 residents, 7 rooms): gap +12.5, gains +6.4 / +5.7;
+- evo-house-008 (1 resident, 8 rooms): gap +12, gains +7.7 / +1.5;
+- evo-house-017 (2 residents, 8 rooms): gap +4, gains +8.9 / +1.9.
 """
 
 from __future__ import annotations
@@ -51,13 +53,13 @@ import numpy as np
 
 from . import evaluator, parquet_io
 from . import params as manifest_params
+from .belief import DAY_S
 from .errors import EvaluationError, describe
+from .evaluator import SPLITS
+from .observation import CARRIED
+from .queries import VARIANTS
 
 PROTOCOLS = ("N1", "N2", "N3", "N4")
-VARIANTS = ("static", "routine", "random")
-SPLITS = ("train", "val", "test")
-DAY_S = 86400.0
-CARRIED = "carried"
 
 
 @dataclass(frozen=True)
@@ -74,8 +76,11 @@ class CeilingParams:
         return cls(float(d["ceiling_grid_s"]), tuple(float(x) for x in d["ceiling_grid_hours"]),
                    float(d["ceiling_hour_bin_h"]))
 
+    def hour_bins(self, t: np.ndarray) -> np.ndarray:
+        return ((np.asarray(t, dtype=float) % DAY_S) / 3600.0 // self.hour_bin_h).astype(int)
+
     def hour_bin(self, t: float) -> int:
-        return int(((float(t) % DAY_S) / 3600.0) // self.hour_bin_h)
+        return int(self.hour_bins(t))
 
 
 class Timeline:
@@ -87,6 +92,10 @@ class Timeline:
     def at(self, t: float) -> str:
         j = bisect.bisect_right(self.t, t) - 1
         return self.first_from if j < 0 else str(self.to_state[j])
+
+    def at_many(self, t: np.ndarray) -> np.ndarray:
+        j = np.searchsorted(self.t, t, side="right") - 1
+        return np.where(j < 0, self.first_from, self.to_state[np.maximum(j, 0)].astype(str))
 
 
 def timelines(events: Any) -> dict[str, Timeline]:
@@ -116,17 +125,19 @@ def clock_table(tl: Mapping[str, Timeline], sight: Mapping[str, tuple[np.ndarray
     lo, hi = p.grid_hours
     day_grid = np.arange(lo * 3600.0, hi * 3600.0, p.grid_s)
     grid = np.concatenate([d * DAY_S + day_grid for d in range(days)])
+    grid_bin = p.hour_bins(grid)
     table: dict[tuple, Counter] = defaultdict(Counter)
-    for o, s in sight.items():
+    for o, (st, ss) in sight.items():
         if o not in tl:
             continue
-        for t in grid:
-            last = last_sighting(s, t)
-            if last is None:
-                continue
-            y = tl[o].at(t)
+        i = np.searchsorted(st, grid, side="right") - 1  # last sighting at or before each grid time
+        keep = i >= 0
+        truth = tl[o].at_many(grid[keep])
+        i = i[keep]
+        last_bin = p.hour_bins(st[i])
+        for s_last, hs, hq, y in zip(ss[i].astype(str), last_bin, grid_bin[keep], truth, strict=True):
             if y != CARRIED:
-                table[(o, last[1], p.hour_bin(last[0]), p.hour_bin(t))][y] += 1
+                table[(o, s_last, int(hs), int(hq))][y] += 1
     return table
 
 

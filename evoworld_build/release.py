@@ -1047,15 +1047,12 @@ def unsolvable_exclusions(scene_dirs: Sequence[Path], episode_ids: set[str]) -> 
     return dict(sorted(out.items()))
 
 
-def drop_episodes(scene_dir: Path, episode_ids: set[str]) -> int:
-    """Remove episodes from a build's published episode shards, public and private alike;
-    returns the public rows removed. History rows stay (evidence other episodes may cite)."""
-    n = 0
+def drop_episodes(scene_dir: Path, episode_ids: set[str]) -> None:
+    """Remove episodes from a build's published episode shards, public and private alike.
+    History rows stay (evidence other episodes may cite)."""
     for tree in ("public", "private"):
         for path in _episode_shards(scene_dir, tree):
-            dropped = parquet_io.drop_rows(path, "episode_id", episode_ids)
-            n += dropped if tree == "public" else 0
-    return n
+            parquet_io.drop_rows(path, "episode_id", episode_ids)
 
 
 PARTIAL_DONE = "_release_written.json"
