@@ -237,6 +237,79 @@ def fairness(pw: PairedWorlds) -> dict[str, Any]:
     return out
 
 
+def occupancy(pw: PairedWorlds, variant: str, o: int) -> dict[int, float]:
+    """Share of the horizon object ``o`` spends on each receptacle (-1: carried), from its
+    initial placement (home) through every state change."""
+    ev = pw.worlds[variant].events
+    m = ev.obj == o
+    t = np.concatenate([[0.0], ev.t[m], [pw.days * DAY]])
+    state = np.concatenate([[pw.profile.objects[o].home_rec], ev.to_rec[m]])
+    share: dict[int, float] = {}
+    for s, dt in zip(state.tolist(), np.diff(t).tolist(), strict=True):
+        share[int(s)] = share.get(int(s), 0.0) + dt
+    total = pw.days * DAY
+    return {s: v / total for s, v in share.items()}
+
+
+def occupancy_distance(pw: PairedWorlds) -> dict[str, Any]:
+    """How far the random control moves each object's marginal placement (the time share on
+    each receptacle, which the paper's paired worlds hold fixed): total-variation distance
+    between its routine and random occupancy, mean and worst object per regime."""
+    d = definitions()
+    limit = float(d["occupancy_tv_max"])
+    per: dict[str, list[tuple[float, str]]] = {r: [] for r in REGIMES}
+    for ob in pw.profile.objects:
+        a, b = occupancy(pw, "routine", ob.index), occupancy(pw, "random", ob.index)
+        tv = 0.5 * sum(abs(a.get(k, 0.0) - b.get(k, 0.0)) for k in set(a) | set(b))
+        per[ob.regime].append((tv, ob.category))
+    out: dict[str, Any] = {"limit": limit, "per_regime": {}}
+    for r, rows in per.items():
+        if not rows:
+            continue
+        worst = max(rows)
+        out["per_regime"][r] = {"objects": len(rows), "mean_tv": round(float(np.mean([x for x, _ in rows])), 4),
+                                "max_tv": round(worst[0], 4), "max_category": worst[1]}
+    moving = [x for r, rows in per.items() if r != "stable" for x, _ in rows]
+    out["mean_tv_moving"] = round(float(np.mean(moving)), 4) if moving else 0.0
+    out["ok"] = out["mean_tv_moving"] <= limit
+    return out
+
+
+def hour_entropy_bits(hours: np.ndarray) -> float | None:
+    """Shannon entropy (bits) of clock hours in 1-h bins; None without events."""
+    counts = np.bincount(np.asarray(hours, dtype=np.int64), minlength=24).astype(float)
+    if counts.sum() == 0:
+        return None
+    p = counts[counts > 0] / counts.sum()
+    return round(float(-(p * np.log2(p)).sum()), 4)
+
+
+def time_banding(pw: PairedWorlds) -> dict[str, Any]:
+    """Are routine relocations banded in clock time? Entropy of relocation hours per regime in
+    both worlds. The random control spreads episodes uniformly over its window, so its
+    entropy sits near log2(window hours); a routine world that knows the clock must sit
+    clearly below it (research note section 8: HOMER+ routine 3.56-3.64 bits against 4.17
+    for 18 uniform hours). ``ok`` compares the routine-regime objects, the ones the routine
+    stages drive."""
+    d = definitions()
+    w0, w1 = (float(x) for x in d["random_window_h"])
+    regimes = np.array([o.regime for o in pw.profile.objects])
+    out: dict[str, Any] = {"uniform_window_bits": round(float(np.log2(w1 - w0)), 4),
+                           "margin_bits": float(d["time_banding_margin_bits"])}
+    for v in ("routine", "random"):
+        ev = pw.worlds[v].events
+        _, rel = event_sources(pw, v)
+        hours = ((ev.t % DAY) // HOUR).astype(np.int64)
+        row = {"all": hour_entropy_bits(hours[rel])}
+        for r in REGIMES:
+            row[r] = hour_entropy_bits(hours[rel & (regimes[ev.obj] == r)])
+        out[v] = row
+    a, b = out["routine"]["routine"], out["random"]["routine"]
+    out["routine_objects_gap_bits"] = None if a is None or b is None else round(b - a, 4)
+    out["ok"] = out["routine_objects_gap_bits"] is not None and out["routine_objects_gap_bits"] >= out["margin_bits"]
+    return out
+
+
 # ----------------------------------------------------------------------------------------
 # Learnability
 # ----------------------------------------------------------------------------------------
@@ -529,6 +602,8 @@ def build_report(pw: PairedWorlds, *, out_dir: str | Path | None = None, with_gr
         "static": realized_stats(pw, "static"),
         "targets": target_check(routine),
         "fairness": fairness(pw),
+        "occupancy": occupancy_distance(pw),
+        "time_banding": time_banding(pw),
         "learnability": {"routine": learnability(pw, "routine"), "random": learnability(pw, "random"),
                          "routine_all_nonstable": learnability(pw, "routine", _nonstable(pw)),
                          "random_all_nonstable": learnability(pw, "random", _nonstable(pw))},
@@ -586,6 +661,16 @@ def format_report(rep: dict[str, Any]) -> str:
                  f"{rc.get('postponed_events', 0)} moves postponed ({rc.get('long_waits', 0)} over a day); "
                  f"unplaced at the horizon: {rc.get('dropped_at_horizon', 0)} changes of objects "
                  f"{rc.get('unplaced_objects', [])}")
+    oc = rep["occupancy"]
+    worst = ", ".join(f"{r} {x['mean_tv']:.3f} (worst {x['max_category']} {x['max_tv']:.2f})"
+                      for r, x in oc["per_regime"].items())
+    lines.append(f"  marginal placement (time share per receptacle, routine vs random total variation): moving objects "
+                 f"{oc['mean_tv_moving']:.3f}, limit {oc['limit']}  {'ok' if oc['ok'] else 'NOT ok'}; {worst}")
+    tb = rep["time_banding"]
+    lines.append(f"time banding (entropy of relocation hours, bits; uniform over the random window "
+                 f"{tb['uniform_window_bits']}): routine objects {tb['routine']['routine']} vs random "
+                 f"{tb['random']['routine']} (gap {tb['routine_objects_gap_bits']}, needs >= {tb['margin_bits']})  "
+                 f"{'ok' if tb['ok'] else 'NOT ok'}; all objects {tb['routine']['all']} vs {tb['random']['all']}")
     lr = rep["learnability"]
     lines.append(f"learnability (days 0-79 -> 85-89): routine time-of-day {lr['routine']['time_of_day']} vs "
                  f"frequency {lr['routine']['object_frequency']} (gain {lr['routine']['gain']:+.3f}); random "

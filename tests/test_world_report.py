@@ -93,6 +93,59 @@ def test_learnability_predictors_on_a_synthetic_world(paired):
         assert (res["gain"] > 0.2) == expect_gain, (timed, res)
 
 
+def _with_worlds(paired, routine_rows, random_rows, days=90):
+    import copy
+
+    pw = copy.copy(paired)
+    pw.days = days
+    pw.worlds = {"routine": W.World("routine", W.EventLog.from_rows(routine_rows), {}),
+                 "random": W.World("random", W.EventLog.from_rows(random_rows), {})}
+    return pw
+
+
+def _two_places(paired, regime=None):
+    o = next(x for x in paired.profile.objects if regime is None or x.regime == regime)
+    b_rec = next(r for r in o.legal if r != o.home_rec)
+    return o, b_rec, int(paired.space.rec_slots[(b_rec, o.size)][0])
+
+
+def test_occupancy_distance_by_hand(paired):
+    """Object 0 rests on B from 9 to 15 h every day in the routine world (a quarter of the
+    time); in the control it goes to B once, at 09:00 on day 0, and stays: TV = 0.996 - 0.25."""
+    o, b_rec, s_b = _two_places(paired)
+    days = 90
+    timed = [row for d in range(days) for row in (
+        (d * W.DAY + 9 * W.HOUR, o.index, b_rec, s_b, 0, 0, "eating", 0),
+        (d * W.DAY + 15 * W.HOUR, o.index, o.home_rec, o.home_slot, 0, 0, "eating", 0))]
+    once = [(9 * W.HOUR, o.index, b_rec, s_b, 0, 0, "eating", 0)]
+    same = R.occupancy_distance(_with_worlds(paired, timed, timed))
+    assert same["per_regime"][o.regime]["max_tv"] == 0.0
+    pw = _with_worlds(paired, timed, once)
+    assert R.occupancy(pw, "routine", o.index)[b_rec] == pytest.approx(0.25)
+    moved = R.occupancy_distance(pw)
+    expect = (days * W.DAY - 9 * W.HOUR) / (days * W.DAY) - 0.25
+    assert moved["per_regime"][o.regime]["max_tv"] == pytest.approx(expect, abs=1e-4)
+    assert moved["per_regime"][o.regime]["max_category"] == o.category
+
+
+def test_time_banding_separates_clock_bound_moves(paired):
+    """A routine object moved at 09:00 and 15:00 every day has 1 bit of hour entropy; moved at
+    uniform hours it has about log2(17); only the first world passes the banding check."""
+    o, b_rec, s_b = _two_places(paired, "routine")
+    g = np.random.Generator(np.random.PCG64(3))  # test-local randomness, not library code
+    rows = lambda hours: [(d * W.DAY + h * W.HOUR, o.index, rec, slot, 0, 0, "eating", 0)  # noqa: E731
+                          for d in range(90) for h, rec, slot in zip(hours(d), (b_rec, o.home_rec), (s_b, o.home_slot),
+                                                                   strict=True)]
+    banded = rows(lambda d: (9.0, 15.0))
+    spread = rows(lambda d: tuple(sorted(g.uniform(6.0, 23.0, 2))))
+    tb = R.time_banding(_with_worlds(paired, banded, spread))
+    assert tb["routine"]["routine"] == pytest.approx(1.0)
+    assert tb["random"]["routine"] > 3.8
+    assert tb["ok"] and tb["routine_objects_gap_bits"] > 2.5
+    assert not R.time_banding(_with_worlds(paired, spread, banded))["ok"]
+    assert R.hour_entropy_bits(np.zeros(0)) is None
+
+
 def test_heatmap_png(paired, tmp_path):
     m = R.change_density(paired, "routine")
     assert m.shape == (DAYS, 24) and m.sum() == R.realized_stats(paired, "routine")["relocations"]
@@ -116,7 +169,8 @@ def test_grounding_ks():
 def test_report_formats(paired, tmp_path):
     rep = R.build_report(paired, out_dir=tmp_path)
     text = R.format_report(rep)
-    for key in ("region_transitions_per_resident_day", "paired-world fairness", "learnability", "parameters"):
+    for key in ("region_transitions_per_resident_day", "paired-world fairness", "marginal placement", "time banding",
+                "learnability", "parameters"):
         assert key in text
     assert (tmp_path / "change_density_routine_vs_random.png").is_file()
 

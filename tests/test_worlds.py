@@ -219,6 +219,19 @@ def test_real_default_house_fairness(real_paired):
     assert R.collisions(real_paired, "random") == {"initial": 0, "during": 0, "terminal": 0, "wrong_slot": 0}
 
 
+@pytest.mark.slow
+def test_real_default_house_random_control_is_flat_in_clock_time(real_paired):
+    """The random control spreads episodes uniformly over its window: the relocation hours of
+    routine objects sit within 0.1 bit of uniform there. (The routine world's banding and the
+    marginal-placement distance are reported by the world report, not asserted: the default
+    house misses both, see manifests/household/definitions.json.)"""
+    tb = R.time_banding(real_paired)
+    assert abs(tb["random"]["routine"] - tb["uniform_window_bits"]) < 0.1, tb
+    oc = R.occupancy_distance(real_paired)
+    assert set(oc["per_regime"]) == {o.regime for o in real_paired.profile.objects}
+    assert 0.0 < oc["mean_tv_moving"] < 1.0
+
+
 def _exact_random_control(pw):
     f = R.fairness(pw)
     st = pw.worlds["random"].stats
