@@ -376,7 +376,7 @@ class Summary:
         return {"overall": self.overall, "strata": self.strata}
 
 
-def _cluster_weights(clusters: np.ndarray, n_clusters: int, b: int, g: np.random.Generator) -> np.ndarray:
+def cluster_weights(n_clusters: int, b: int, g: np.random.Generator) -> np.ndarray:
     """(b, n_clusters) resample counts: each row draws n_clusters clusters with replacement."""
     draws = g.integers(0, n_clusters, size=(b, n_clusters))
     flat = (draws + np.arange(b)[:, None] * n_clusters).ravel()
@@ -424,7 +424,7 @@ def summarize(columns: Mapping[str, np.ndarray], metrics: Mapping[str, tuple[str
         parts = []
         step = max(1, min(n_boot, 20_000_000 // max(n_cl, 1)))
         for s in range(0, n_boot, step):
-            w = _cluster_weights(inv, n_cl, min(step, n_boot - s), g)
+            w = cluster_weights(n_cl, min(step, n_boot - s), g)
             parts.append(w @ cl_sums)
         boot = np.concatenate(parts, axis=0)
     width = len(names) + len(gap_names)
@@ -457,7 +457,8 @@ def _add_rows(out: np.ndarray, inv: np.ndarray, rows: np.ndarray) -> None:
     out[s[starts]] += np.add.reduceat(rows[order], starts, axis=0)
 
 
-def _ci(values: np.ndarray, alpha: float) -> list[float] | None:
+def percentile_ci(values: np.ndarray, alpha: float) -> list[float] | None:
+    """[alpha, 1 - alpha] quantiles of the finite bootstrap values; None if there are none."""
     v = values[np.isfinite(values)]
     if len(v) == 0:
         return None
@@ -471,7 +472,7 @@ def _ratio(num: float, den: float, bnum: np.ndarray, bden: np.ndarray, alpha: fl
         return {"value": None, "ci": None, "n": 0.0}
     with np.errstate(invalid="ignore", divide="ignore"):
         bv = np.where(bden > 0, bnum / np.where(bden > 0, bden, 1.0), np.nan)
-    return {"value": float(num / den), "ci": _ci(bv, alpha) if len(bv) else None, "n": float(den)}
+    return {"value": float(num / den), "ci": percentile_ci(bv, alpha) if len(bv) else None, "n": float(den)}
 
 
 def _ece_stat(gaps: np.ndarray, n: float, bgaps: np.ndarray, bn: np.ndarray, alpha: float) -> dict[str, Any]:
@@ -479,7 +480,7 @@ def _ece_stat(gaps: np.ndarray, n: float, bgaps: np.ndarray, bn: np.ndarray, alp
         return {"value": None, "ci": None, "n": 0.0}
     with np.errstate(invalid="ignore", divide="ignore"):
         bv = np.where(bn > 0, np.abs(bgaps).sum(axis=1) / np.where(bn > 0, bn, 1.0), np.nan)
-    return {"value": float(np.abs(gaps).sum() / n), "ci": _ci(bv, alpha) if len(bv) else None, "n": float(n)}
+    return {"value": float(np.abs(gaps).sum() / n), "ci": percentile_ci(bv, alpha) if len(bv) else None, "n": float(n)}
 
 
 def staleness_label(hours: float | None, edges_h: Sequence[float]) -> str:

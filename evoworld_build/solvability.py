@@ -49,7 +49,7 @@ from typing import Any
 
 import numpy as np
 
-from . import evaluator, metrics, parquet_io, predictors
+from . import evaluator, metrics, parquet_io, predictors, seeding
 from . import params as manifest_params
 from .agent_protocol import AgentProcess
 from .config import REPO_ROOT
@@ -586,6 +586,52 @@ def paired_world_table(summaries: Sequence[Mapping[str, Any]]) -> dict[str, Any]
     return {"rows": rows, "gain_reference": None if last is None else last["method"]}
 
 
+def paired_gains(runs: Sequence[MethodRun], p: MetricParams, *, root_seed: int, seed_key: str) -> dict[str, Any]:
+    """Each method's SR gain over Last Seen (points) per world, and its routine gain minus its
+    random gain (the paper's contrast), with paired percentile bootstrap intervals: every
+    resample draws the same queries for both methods, so the interval is that of the
+    difference, not of two independent SRs. Resampling unit: the query (its three paired
+    episodes move together). Gains over the shared-planner Last Seen when it ran."""
+    by = {r.method.name: r for r in runs}
+    base = by.get("planner_last_seen") or by.get("last_seen")
+    if base is None:
+        return {"rows": [], "gain_reference": None}
+
+    def success(run: MethodRun) -> dict[tuple[str, str], float]:
+        return {(rec["query_id"], rec["world_variant"]): float(bool(rec["success"])) for rec in run.records.values()}
+
+    b = success(base)
+    queries = sorted({q for q, _ in b})
+    n_boot = int(p.bootstrap_resamples) if len(queries) > 1 else 0
+    weights = metrics.cluster_weights(len(queries), n_boot, seeding.rng(root_seed, "bootstrap", seed_key)) \
+        if n_boot else np.zeros((0, len(queries)))
+    alpha = (1.0 - p.bootstrap_confidence) / 2.0
+    rows = []
+    for run in runs:
+        if run is base or not run.method.ranked:
+            continue
+        m = success(run)
+        diff = np.zeros((len(queries), len(VARIANTS)))
+        count = np.zeros_like(diff)
+        for i, q in enumerate(queries):
+            for j, v in enumerate(VARIANTS):
+                if (q, v) in b and (q, v) in m:
+                    diff[i, j], count[i, j] = m[q, v] - b[q, v], 1.0
+        with np.errstate(invalid="ignore", divide="ignore"):
+            point = 100.0 * diff.sum(axis=0) / count.sum(axis=0)
+            boot = 100.0 * (weights @ diff) / (weights @ count)
+        row = {"method": run.method.name, "label": run.method.label}
+        for j, v in enumerate(VARIANTS):
+            row[v] = {"value": None if not np.isfinite(point[j]) else float(point[j]),
+                      "ci": metrics.percentile_ci(boot[:, j], alpha)}
+        contrast = point[1] - point[2]
+        row["routine_minus_random"] = {"value": None if not np.isfinite(contrast) else float(contrast),
+                                       "ci": metrics.percentile_ci(boot[:, 1] - boot[:, 2], alpha)}
+        rows.append(row)
+    return {"rows": rows, "gain_reference": base.method.name, "queries": len(queries),
+            "confidence": p.bootstrap_confidence, "resamples": n_boot}
+
+
 def evidence_update_table(summaries: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
     """Belief quality after each update (rank, Top-1 %, NLL, ECE) and SR per update rule."""
     by = {s["method"]: s for s in summaries}
@@ -682,10 +728,12 @@ def validate(build_dir: str | Path, out_dir: str | Path, *, split: str = "test",
             raise EvaluationError(msg)
         worlds = Worlds(seed)
         oracle = Method(ORACLE, ORACLE_LABEL, "diagnostic", None, ranked=False)
+        runs = []
         for m in [*build_methods(models, include=methods), oracle]:
             echo(f"  {m.name} on {len(rows)} episodes ...")
             run = run_method(m, eps, rows, worlds, p=p, task=task, log_dir=out / "runs" / split,
                              time_limit_s=time_limit_s)
+            runs.append(run)
             summaries.append(summarize_run(run, eps, rows, p, split))
         report["sample"] = {"per_protocol": limit, "episodes": len(rows),
                             "queries": len({r["query_id"] for r in rows}),
@@ -693,6 +741,7 @@ def validate(build_dir: str | Path, out_dir: str | Path, *, split: str = "test",
                                             for k in sorted({r["task_type"] for r in rows})}}
         report["methods"] = summaries
         report["tables"]["paired_worlds"] = paired_world_table(summaries)
+        report["tables"]["paired_gains"] = paired_gains(runs, p, root_seed=seed, seed_key=f"GAINS|{split}")
         report["tables"]["evidence_update"] = evidence_update_table(summaries)
         report["tables"]["protocols"] = protocol_table(summaries)
         ref = next((s for s in summaries if s["method"] == "reference"), None)
@@ -813,6 +862,13 @@ def _f(v: Any, nd: int = 2) -> str:
     return str(v)
 
 
+def _gain(x: Mapping[str, Any]) -> str:
+    if x["value"] is None:
+        return "n/a"
+    ci = x.get("ci")
+    return f"{x['value']:+.1f}" + ("" if not ci else f" [{ci[0]:+.1f}, {ci[1]:+.1f}]")
+
+
 def _scope(gate: Mapping[str, Any]) -> str:
     """'every retained episode' or which splits were sampled how."""
     sampled = gate.get("sampled_per_protocol") or {}
@@ -867,6 +923,17 @@ def format_report(report: Mapping[str, Any]) -> str:
         for r in t["paired_worlds"]["rows"]:
             lines.append(f"| {r['label']} | {_f(r['static_sr_pct'])} | {_f(r['routine_sr_pct'])} | "
                          f"{_f(r['random_sr_pct'])} | {_f(r['routine_gain_over_last_seen_pts'])} |")
+        lines.append("")
+    pg = t.get("paired_gains") or {}
+    if pg.get("rows"):
+        pct = f"{100 * pg['confidence']:.0f}%"
+        lines += [f"Gain over {pg['gain_reference']} (SR points) with {pct} paired bootstrap intervals over the "
+                  f"{pg['queries']} queries ({pg['resamples']} resamples); the paper's pattern is a routine gain well "
+                  "above the random gain, i.e. a routine-minus-random interval above 0.", "",
+                  "| method | static | routine | random | routine - random |", "|---|---|---|---|---|"]
+        for r in pg["rows"]:
+            lines.append(f"| {r['label']} | " + " | ".join(_gain(r[k]) for k in (*VARIANTS, "routine_minus_random"))
+                         + " |")
         lines.append("")
     if "evidence_update" in t:
         rows = t["evidence_update"]["rows"]

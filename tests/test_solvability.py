@@ -66,6 +66,40 @@ def test_paired_world_table_and_routine_gain():
     assert ref["random_n"] == 10
 
 
+def _run(name, succ):
+    """A MethodRun whose episode (query q, world v) succeeded when succ(q, v) is true."""
+    m = solvability.Method(name, name, "baseline", None)
+    recs = {f"ep_{q}_{v}": {"query_id": f"q_{q:03d}", "world_variant": v, "success": bool(succ(q, v))}
+            for q in range(40) for v in solvability.VARIANTS}
+    return solvability.MethodRun(m, recs)
+
+
+def test_paired_gains_by_hand():
+    """Last Seen solves every static episode and half of the routine and random ones; the
+    other method solves everything except a quarter of the random ones: gains 0 / +50 / +25
+    and routine minus random +25, each inside its paired interval; the same seed gives the
+    same intervals; an identical method has a zero-width interval."""
+    p = MetricParams.from_manifest()
+    base = _run("planner_last_seen", lambda q, v: v == "static" or q % 2 == 0)
+    other = _run("reference", lambda q, v: v != "random" or q % 4 != 1)
+    same = _run("copy", lambda q, v: v == "static" or q % 2 == 0)
+    t = solvability.paired_gains([base, other, same], p, root_seed=7, seed_key="t")
+    assert t["gain_reference"] == "planner_last_seen" and t["queries"] == 40
+    ref, cp = t["rows"]
+    for key, want in (("static", 0.0), ("routine", 50.0), ("random", 25.0), ("routine_minus_random", 25.0)):
+        assert ref[key]["value"] == pytest.approx(want)
+        lo, hi = ref[key]["ci"]
+        assert lo <= want <= hi
+    assert ref["routine"]["ci"][0] > 30.0 and ref["routine_minus_random"]["ci"][0] > 0.0
+    assert cp["routine"]["ci"] == [0.0, 0.0]
+    again = solvability.paired_gains([base, other, same], p, root_seed=7, seed_key="t")
+    assert again == t
+    md = solvability.format_report({"build": "b", "split": "test", "gate": {
+        "solved": 1, "episodes": 1, "families": ["N1"], "splits": ["test"], "passed": True, "seconds": 0.0,
+        "failures": [], "sampled_per_protocol": None}, "tables": {"paired_gains": t}})
+    assert "| reference | +0.0 [" in md and "routine - random" in md
+
+
 def test_evidence_update_table_reads_after_update_beliefs():
     s = _summary("reference_hard_removal", 0.5, 0.5, 0.5, "reference")
     s["beliefs"] = {"overall": {"Top-1": {"value": 0.9}},
@@ -166,6 +200,8 @@ def test_validate_end_to_end_with_baseline_agents(scene, tmp_path):
     md = (out / "solvability.md").read_text()
     assert "LOSO not computed: LOSO needs >= 2 scenes in the build folder" in md
     assert "## Paired worlds" in md and "Oracle Current State (diagnostic" in md
+    gains = {r["method"]: r for r in report["tables"]["paired_gains"]["rows"]}
+    assert report["tables"]["paired_gains"]["gain_reference"] == "last_seen" and set(gains) == {"uniform"}
     assert (out / "models" / "last_seen.json").is_file()
     card = release.dataset_card("1.0.0", {"P": {"test": 1}}, {}, {"passed": True, "checks": []}, [scene.name], {},
                                 solvability=report)
