@@ -176,6 +176,13 @@ def _echo_solvability(section: dict | None) -> None:
         sr = " / ".join("-" if row.get(f"{v}_sr_pct") is None else f"{row[f'{v}_sr_pct']:.1f}"
                         for v in ("static", "routine", "random"))
         click.echo(f"    {row['label'][:40]:40s} SR static / routine / random: {sr}")
+    from .solvability import format_gain
+
+    gains = section.get("paired_gains") or {}
+    for row in gains.get("rows", []):
+        click.echo(f"    {row['label'][:40]:40s} gain over {gains['gain_reference']} routine / random: "
+                   f"{format_gain(row['routine'])} / {format_gain(row['random'])}; "
+                   f"routine - random {format_gain(row['routine_minus_random'])}")
 
 
 def _publish_outputs(outputs: dict[str, Path], scene_out: Path) -> None:

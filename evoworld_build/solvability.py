@@ -787,6 +787,7 @@ def build_report_section(scene_dir: str | Path, *, root_seed: int, split: str = 
                  "families": g["families"], "failures": len(g["failures"]), "oracle": ORACLE_LABEL},
         "reference_available": rep["reference_available"], "reference_share_solved": rep.get("reference_share_solved"),
         "sample": rep.get("sample"), "paired_worlds": rep["tables"].get("paired_worlds", {}).get("rows", []),
+        "paired_gains": rep["tables"].get("paired_gains", {}),
         "sr_by_protocol": {r["method"]: {k: v["sr"] for k, v in r["strata"].get("protocol", {}).items()}
                            for r in rep["tables"].get("protocols", {}).get("rows", [])},
         "sr_by_stratum": {r["method"]: {fam: {k: v["sr"] for k, v in vals.items()}
@@ -862,7 +863,22 @@ def _f(v: Any, nd: int = 2) -> str:
     return str(v)
 
 
-def _gain(x: Mapping[str, Any]) -> str:
+def paired_gains_lines(pg: Mapping[str, Any]) -> list[str]:
+    """Markdown table of :func:`paired_gains` (none without rows)."""
+    if not pg.get("rows"):
+        return []
+    pct = f"{100 * pg['confidence']:.0f}%"
+    lines = [f"Gain over {pg['gain_reference']} (SR points) with {pct} paired bootstrap intervals over the "
+             f"{pg['queries']} queries ({pg['resamples']} resamples); the paper's pattern is a routine gain well "
+             "above the random gain, i.e. a routine-minus-random interval above 0.", "",
+             "| method | static | routine | random | routine - random |", "|---|---|---|---|---|"]
+    for r in pg["rows"]:
+        cells = " | ".join(format_gain(r[k]) for k in (*VARIANTS, "routine_minus_random"))
+        lines.append(f"| {r['label']} | {cells} |")
+    return [*lines, ""]
+
+
+def format_gain(x: Mapping[str, Any]) -> str:
     if x["value"] is None:
         return "n/a"
     ci = x.get("ci")
@@ -924,17 +940,7 @@ def format_report(report: Mapping[str, Any]) -> str:
             lines.append(f"| {r['label']} | {_f(r['static_sr_pct'])} | {_f(r['routine_sr_pct'])} | "
                          f"{_f(r['random_sr_pct'])} | {_f(r['routine_gain_over_last_seen_pts'])} |")
         lines.append("")
-    pg = t.get("paired_gains") or {}
-    if pg.get("rows"):
-        pct = f"{100 * pg['confidence']:.0f}%"
-        lines += [f"Gain over {pg['gain_reference']} (SR points) with {pct} paired bootstrap intervals over the "
-                  f"{pg['queries']} queries ({pg['resamples']} resamples); the paper's pattern is a routine gain well "
-                  "above the random gain, i.e. a routine-minus-random interval above 0.", "",
-                  "| method | static | routine | random | routine - random |", "|---|---|---|---|---|"]
-        for r in pg["rows"]:
-            lines.append(f"| {r['label']} | " + " | ".join(_gain(r[k]) for k in (*VARIANTS, "routine_minus_random"))
-                         + " |")
-        lines.append("")
+    lines += paired_gains_lines(t.get("paired_gains") or {})
     if "evidence_update" in t:
         rows = t["evidence_update"]["rows"]
         lines += ["## Evidence update rules (reference agent)", ""]
@@ -1031,6 +1037,7 @@ def card_section(report: Mapping[str, Any]) -> list[str]:
             lines.append(f"| {r['label']} | {_f(r['static_sr_pct'])} | {_f(r['routine_sr_pct'])} | "
                          f"{_f(r['random_sr_pct'])} |")
         lines.append("")
+    lines += paired_gains_lines(t.get("paired_gains") or {})
     if "protocols" in t:
         protos = sorted({v for r in t["protocols"]["rows"] for v in r["strata"].get("protocol", {})})
         lines += ["SR (%) per protocol:", "", "| method | " + " | ".join(protos) + " |", "|---|" + "---|" * len(protos)]

@@ -63,6 +63,10 @@ def test_report_carries_the_solvability_gate(built):
     assert (scene_out / "solvability" / "solvability.json").is_file()
     assert not list((scene_out / "public").rglob("solvability*"))
     assert "solvability gate: passed" in first.output
+    gains = section["paired_gains"]
+    assert gains["gain_reference"] == "planner_last_seen"
+    assert {row["method"] for row in gains["rows"]} == {"last_seen", "reference"}
+    assert "routine - random" in first.output
 
 
 def test_rerun_is_all_cache_hits(built):

@@ -206,6 +206,7 @@ def test_validate_end_to_end_with_baseline_agents(scene, tmp_path):
     card = release.dataset_card("1.0.0", {"P": {"test": 1}}, {}, {"passed": True, "checks": []}, [scene.name], {},
                                 solvability=report)
     assert "## Solvability and baselines" in card and "excluded from rankings" in card
+    assert "| Uniform | " in card and "routine - random" in card
     assert str(scene) not in card  # aggregates only: no build paths in the public card
 
 
