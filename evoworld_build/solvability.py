@@ -586,12 +586,14 @@ def paired_world_table(summaries: Sequence[Mapping[str, Any]]) -> dict[str, Any]
     return {"rows": rows, "gain_reference": None if last is None else last["method"]}
 
 
-def paired_gains(runs: Sequence[MethodRun], p: MetricParams, *, root_seed: int, seed_key: str) -> dict[str, Any]:
+def paired_gains(runs: Sequence[MethodRun], p: MetricParams, *, seed_key: str, root_seed: int = 0) -> dict[str, Any]:
     """Each method's SR gain over Last Seen (points) per world, and its routine gain minus its
     random gain (the paper's contrast), with paired percentile bootstrap intervals: every
     resample draws the same queries for both methods, so the interval is that of the
     difference, not of two independent SRs. Resampling unit: the query (its three paired
-    episodes move together). Gains over the shared-planner Last Seen when it ran."""
+    episodes move together). Gains over the shared-planner Last Seen when it ran. The
+    bootstrap root defaults to 0, as in :func:`metrics.summarize`: intervals that go into a
+    public card never depend on a release's secret seed."""
     by = {r.method.name: r for r in runs}
     base = by.get("planner_last_seen") or by.get("last_seen")
     if base is None:
@@ -741,7 +743,7 @@ def validate(build_dir: str | Path, out_dir: str | Path, *, split: str = "test",
                                             for k in sorted({r["task_type"] for r in rows})}}
         report["methods"] = summaries
         report["tables"]["paired_worlds"] = paired_world_table(summaries)
-        report["tables"]["paired_gains"] = paired_gains(runs, p, root_seed=seed, seed_key=f"GAINS|{split}")
+        report["tables"]["paired_gains"] = paired_gains(runs, p, seed_key=f"GAINS|{split}")
         report["tables"]["evidence_update"] = evidence_update_table(summaries)
         report["tables"]["protocols"] = protocol_table(summaries)
         ref = next((s for s in summaries if s["method"] == "reference"), None)
