@@ -164,6 +164,8 @@ def _echo_report(report: dict, records: list[StageRecord], scene_out: Path) -> N
 
 def _echo_solvability(section: dict | None) -> None:
     """The gate's verdict and the paired-world SR of each method (build_report.json has the rest)."""
+    from .solvability import format_gain
+
     if not section:
         return
     g = section["gate"]
@@ -176,8 +178,6 @@ def _echo_solvability(section: dict | None) -> None:
         sr = " / ".join("-" if row.get(f"{v}_sr_pct") is None else f"{row[f'{v}_sr_pct']:.1f}"
                         for v in ("static", "routine", "random"))
         click.echo(f"    {row['label'][:40]:40s} SR static / routine / random: {sr}")
-    from .solvability import format_gain
-
     gains = section.get("paired_gains") or {}
     for row in gains.get("rows", []):
         click.echo(f"    {row['label'][:40]:40s} gain over {gains['gain_reference']} routine / random: "

@@ -565,13 +565,21 @@ def _stratum(summary: Mapping[str, Any], family: str, value: str, metric: str) -
     return _val(summary.get("strata", {}).get(family, {}).get(value, {}), metric)
 
 
+#: Gains are measured over the first of these methods that ran.
+GAIN_REFERENCES = ("planner_last_seen", "last_seen")
+
+
+def _gain_reference(items: Sequence[Any], name: Callable[[Any], str]) -> Any:
+    """The item (summary or run) of the Last Seen method gains are measured against, or None."""
+    return next((x for ref in GAIN_REFERENCES for x in items if name(x) == ref), None)
+
+
 def paired_world_table(summaries: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
     """SR (%) per method in static / routine / random worlds and the routine gain over Last
     Seen (run through the shared planner when it ran, as in the paper, else the fixed-order
     Last Seen agent; ``gain_reference`` names which)."""
     rows = []
-    last = next((s for s in summaries if s["method"] == "planner_last_seen"), None) or next(
-        (s for s in summaries if s["method"] == "last_seen"), None)
+    last = _gain_reference(summaries, lambda s: s["method"])
     last_routine = None if last is None else _stratum(last, "world_variant", "routine", "SR")
     for s in summaries:
         sr = {v: _stratum(s, "world_variant", v, "SR") for v in VARIANTS}
@@ -594,8 +602,7 @@ def paired_gains(runs: Sequence[MethodRun], p: MetricParams, *, seed_key: str, r
     episodes move together). Gains over the shared-planner Last Seen when it ran. The
     bootstrap root defaults to 0, as in :func:`metrics.summarize`: intervals that go into a
     public card never depend on a release's secret seed."""
-    by = {r.method.name: r for r in runs}
-    base = by.get("planner_last_seen") or by.get("last_seen")
+    base = _gain_reference(runs, lambda r: r.method.name)
     if base is None:
         return {"rows": [], "gain_reference": None}
 

@@ -13,6 +13,7 @@ generator's own counters), with the counting rules of ``manifests/household/defi
 from __future__ import annotations
 
 from collections import Counter
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -85,14 +86,16 @@ def realized_stats(pw: PairedWorlds, variant: str = "routine") -> dict[str, Any]
     trans = region_transitions(pw.stays, float(d["min_stay_s"]))
     dst = np.maximum(ev.to_rec, 0)
     within = (space.rec_region[np.maximum(src, 0)] == space.rec_region[dst]) & rel
+    all_hours = ((ev.t % DAY) // HOUR).astype(np.int64)
     per_regime = {}
     for r in REGIMES:
         n_obj = int((regimes == r).sum())
         m = rel & (regimes[ev.obj] == r) if len(ev) else np.zeros(0, dtype=bool)
         per_regime[r] = {"objects": n_obj, "relocations": int(m.sum()),
                          "per_object_day": round(float(m.sum()) / max(1, n_obj) / pw.days, 4),
-                         "within_region_share": round(float(within[m].sum()) / max(1, int(m.sum())), 4)}
-    hours = ((ev.t % DAY) // HOUR).astype(np.int64)[rel] if len(ev) else np.zeros(0, dtype=np.int64)
+                         "within_region_share": round(float(within[m].sum()) / max(1, int(m.sum())), 4),
+                         "relocations_per_hour": np.bincount(all_hours[m], minlength=24).astype(int).tolist()}
+    hours = all_hours[rel]
     n_pers = max(1, int((regimes == "personal").sum()))
     col = collisions(pw, variant)
     return {
@@ -243,12 +246,9 @@ def occupancy(pw: PairedWorlds, variant: str, o: int) -> dict[int, float]:
     ev = pw.worlds[variant].events
     m = ev.obj == o
     t = np.concatenate([[0.0], ev.t[m], [pw.days * DAY]])
-    state = np.concatenate([[pw.profile.objects[o].home_rec], ev.to_rec[m]])
-    share: dict[int, float] = {}
-    for s, dt in zip(state.tolist(), np.diff(t).tolist(), strict=True):
-        share[int(s)] = share.get(int(s), 0.0) + dt
-    total = pw.days * DAY
-    return {s: v / total for s, v in share.items()}
+    states, inv = np.unique(np.concatenate([[pw.profile.objects[o].home_rec], ev.to_rec[m]]), return_inverse=True)
+    share = np.bincount(inv, weights=np.diff(t)) / (pw.days * DAY)
+    return dict(zip(states.tolist(), share.tolist(), strict=True))
 
 
 def occupancy_distance(pw: PairedWorlds) -> dict[str, Any]:
@@ -275,35 +275,29 @@ def occupancy_distance(pw: PairedWorlds) -> dict[str, Any]:
     return out
 
 
-def hour_entropy_bits(hours: np.ndarray) -> float | None:
-    """Shannon entropy (bits) of clock hours in 1-h bins; None without events."""
-    counts = np.bincount(np.asarray(hours, dtype=np.int64), minlength=24).astype(float)
+def hour_entropy_bits(per_hour: Sequence[int]) -> float | None:
+    """Shannon entropy (bits) of a histogram of clock hours (1-h bins); None without events."""
+    counts = np.asarray(per_hour, dtype=float)
     if counts.sum() == 0:
         return None
     p = counts[counts > 0] / counts.sum()
     return round(float(-(p * np.log2(p)).sum()), 4)
 
 
-def time_banding(pw: PairedWorlds) -> dict[str, Any]:
+def time_banding(routine: Mapping[str, Any], random: Mapping[str, Any]) -> dict[str, Any]:
     """Are routine relocations banded in clock time? Entropy of relocation hours per regime in
-    both worlds. The random control spreads episodes uniformly over its window, so its
-    entropy sits near log2(window hours); a routine world that knows the clock must sit
-    clearly below it (research note section 8: HOMER+ routine 3.56-3.64 bits against 4.17
-    for 18 uniform hours). ``ok`` compares the routine-regime objects, the ones the routine
-    stages drive."""
+    both worlds, from their :func:`realized_stats`. The random control spreads episodes
+    uniformly over its window, so its entropy sits near log2(window hours); a routine world
+    that knows the clock must sit clearly below it (research note section 8: HOMER+ routine
+    3.56-3.64 bits against 4.17 for 18 uniform hours). ``ok`` compares the routine-regime
+    objects, the ones the routine stages drive."""
     d = definitions()
     w0, w1 = (float(x) for x in d["random_window_h"])
-    regimes = np.array([o.regime for o in pw.profile.objects])
     out: dict[str, Any] = {"uniform_window_bits": round(float(np.log2(w1 - w0)), 4),
                            "margin_bits": float(d["time_banding_margin_bits"])}
-    for v in ("routine", "random"):
-        ev = pw.worlds[v].events
-        _, rel = event_sources(pw, v)
-        hours = ((ev.t % DAY) // HOUR).astype(np.int64)
-        row = {"all": hour_entropy_bits(hours[rel])}
-        for r in REGIMES:
-            row[r] = hour_entropy_bits(hours[rel & (regimes[ev.obj] == r)])
-        out[v] = row
+    for v, stats in (("routine", routine), ("random", random)):
+        out[v] = {"all": hour_entropy_bits(stats["relocations_per_hour"]),
+                  **{r: hour_entropy_bits(x["relocations_per_hour"]) for r, x in stats["per_regime"].items()}}
     a, b = out["routine"]["routine"], out["random"]["routine"]
     out["routine_objects_gap_bits"] = None if a is None or b is None else round(b - a, 4)
     out["ok"] = out["routine_objects_gap_bits"] is not None and out["routine_objects_gap_bits"] >= out["margin_bits"]
@@ -603,7 +597,7 @@ def build_report(pw: PairedWorlds, *, out_dir: str | Path | None = None, with_gr
         "targets": target_check(routine),
         "fairness": fairness(pw),
         "occupancy": occupancy_distance(pw),
-        "time_banding": time_banding(pw),
+        "time_banding": time_banding(routine, random),
         "learnability": {"routine": learnability(pw, "routine"), "random": learnability(pw, "random"),
                          "routine_all_nonstable": learnability(pw, "routine", _nonstable(pw)),
                          "random_all_nonstable": learnability(pw, "random", _nonstable(pw))},

@@ -128,6 +128,10 @@ def test_occupancy_distance_by_hand(paired):
     assert moved["per_regime"][o.regime]["max_category"] == o.category
 
 
+def _banding(pw):
+    return R.time_banding(R.realized_stats(pw, "routine"), R.realized_stats(pw, "random"))
+
+
 def test_time_banding_separates_clock_bound_moves(paired):
     """A routine object moved at 09:00 and 15:00 every day has 1 bit of hour entropy; moved at
     uniform hours it has about log2(17); only the first world passes the banding check."""
@@ -138,12 +142,12 @@ def test_time_banding_separates_clock_bound_moves(paired):
                                                                    strict=True)]
     banded = rows(lambda d: (9.0, 15.0))
     spread = rows(lambda d: tuple(sorted(g.uniform(6.0, 23.0, 2))))
-    tb = R.time_banding(_with_worlds(paired, banded, spread))
+    tb = _banding(_with_worlds(paired, banded, spread))
     assert tb["routine"]["routine"] == pytest.approx(1.0)
     assert tb["random"]["routine"] > 3.8
     assert tb["ok"] and tb["routine_objects_gap_bits"] > 2.5
-    assert not R.time_banding(_with_worlds(paired, spread, banded))["ok"]
-    assert R.hour_entropy_bits(np.zeros(0)) is None
+    assert not _banding(_with_worlds(paired, spread, banded))["ok"]
+    assert R.hour_entropy_bits(np.zeros(24)) is None
 
 
 def test_heatmap_png(paired, tmp_path):

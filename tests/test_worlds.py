@@ -225,7 +225,7 @@ def test_real_default_house_random_control_is_flat_in_clock_time(real_paired):
     routine objects sit within 0.1 bit of uniform there. (The routine world's banding and the
     marginal-placement distance are reported by the world report, not asserted: the default
     house misses both, see manifests/household/definitions.json.)"""
-    tb = R.time_banding(real_paired)
+    tb = R.time_banding(R.realized_stats(real_paired, "routine"), R.realized_stats(real_paired, "random"))
     assert abs(tb["random"]["routine"] - tb["uniform_window_bits"]) < 0.1, tb
     oc = R.occupancy_distance(real_paired)
     assert set(oc["per_regime"]) == {o.regime for o in real_paired.profile.objects}
