@@ -3,14 +3,30 @@
 The generator is open source, so anyone holding the seed regenerates every answer. This
 scans the bytes of every file for the encodings a seed would take if it slipped through:
 decimal text, hex text, 4/8-byte little/big-endian integers, and the id secret.
+
+Decimal and hex text count only as a whole number: not inside a longer run of digits (hex
+digits for the hex form). Public ids are keyed hashes written in hex, and a 7-digit hex
+seed turns up inside one of a few hundred thousand 16-digit ids by chance (it did: the dev
+seed 20260101 is 0x1352505, found in ``ev_1e1352505e064f49``). A seed that slipped into a
+file as a value stands alone.
 """
 
 from __future__ import annotations
 
+import re
 from collections.abc import Iterable
 from pathlib import Path
 
 from evoworld_build import seeding
+
+#: Text encodings matched as whole numbers, and the digits that may not touch them.
+_NUMBER_DIGITS = {"decimal": "0-9", "hex": "0-9a-fA-F"}
+
+
+def _whole_number(pattern: str, digits: str) -> str:
+    """A regex (Python and Arrow's RE2 alike, so no look-around) for ``pattern`` not touching
+    another of ``digits``."""
+    return f"(^|[^{digits}]){re.escape(pattern)}([^{digits}]|$)"
 
 
 def seed_patterns(root_seed: int) -> dict[str, bytes]:
@@ -35,9 +51,12 @@ def find_seed(paths: Iterable[Path], root_seed: int) -> list[tuple[str, str]]:
     """(file, encoding) for every file whose bytes contain a seed pattern."""
     hits = []
     pats = seed_patterns(root_seed)
+    numbers = {name: re.compile(_whole_number(pats[name].decode(), d).encode())
+               for name, d in _NUMBER_DIGITS.items() if name in pats}
     for path in sorted(Path(p) for p in paths):
         data = path.read_bytes()
-        hits.extend((str(path), name) for name, pat in pats.items() if pat in data)
+        hits.extend((str(path), name) for name, pat in pats.items()
+                    if (numbers[name].search(data) if name in numbers else pat in data))
     return hits
 
 
@@ -49,9 +68,11 @@ def _parquet_values_hit(path: Path, root_seed: int) -> list[str]:
 
     hits = []
     table = pq.read_table(path)
-    text_pats = [str(root_seed), f"{root_seed:x}", seeding.id_secret(root_seed).hex()]
+    text_pats = [_whole_number(str(root_seed), _NUMBER_DIGITS["decimal"]),
+                 _whole_number(f"{root_seed:x}", _NUMBER_DIGITS["hex"]),
+                 re.escape(seeding.id_secret(root_seed).hex())]
     meta = b"".join(k + v for k, v in (table.schema.metadata or {}).items()).decode("utf-8", "replace")
-    if any(p in meta for p in text_pats):
+    if any(re.search(p, meta) for p in text_pats):
         hits.append("metadata")
     for name in table.column_names:
         col = table.column(name)
@@ -59,7 +80,7 @@ def _parquet_values_hit(path: Path, root_seed: int) -> list[str]:
             hits.append(f"column {name} (integer)")
         elif pa.types.is_string(col.type) or pa.types.is_large_string(col.type):
             for pat in text_pats:
-                if pc.any(pc.match_substring(col, pat)).as_py():
+                if pc.any(pc.match_substring_regex(col, pat)).as_py():
                     hits.append(f"column {name} (text)")
                     break
     return hits

@@ -97,6 +97,26 @@ def test_no_public_file_reveals_the_root_seed(built):
     assert seed_leak.find_seed_anywhere([probe], seed) == [(str(probe), "decimal")]
 
 
+def test_seed_check_matches_whole_numbers_only(tmp_path):
+    """Public ids are hex hashes: the seed's hex digits inside a longer hex id are chance (the
+    dev seed's 0x1352505 sat inside ev_1e1352505e064f49), the seed as a value is a leak."""
+    import pyarrow as pa
+
+    seed = 20260101
+    cases = {"chance": (["ev_1e1352505e064f49", "ev_120260101f"], []),
+             "hex": (["ev_00", "seed 0x1352505"], ["column c (text)"]),
+             "decimal": (["seed=20260101"], ["column c (text)"])}
+    for name, (values, expected) in cases.items():
+        path = tmp_path / f"{name}.parquet"
+        pq.write_table(pa.table({"c": values}), path)
+        assert seed_leak._parquet_values_hit(path, seed) == expected, name
+    text = tmp_path / "card.md"
+    text.write_text("checksum 9f1352505ab, run 120260101")
+    assert seed_leak.find_seed([text], seed) == []
+    text.write_text("hex seed: 1352505")
+    assert seed_leak.find_seed([text], seed) == [(str(text), "hex")]
+
+
 def test_histories_end_at_the_query(built):
     scene_out, _, _ = built
     for split in ("train", "val", "test"):
