@@ -12,7 +12,8 @@ Two small typed inputs keep this stage independent of how its neighbours are wri
   replay stage's SceneIndex (:meth:`PlacementSpace.from_scene_index`).
 
 :func:`draw_household` then fixes the household once per scene: 1-4 residents with schedule
-anchors, room preferences and work pattern; orderliness; 40-120 movable objects with
+anchors, a persona of habitual meal and free-time hours (:func:`draw_persona`), room
+preferences and work pattern; orderliness; 40-120 movable objects with
 category, mobility regime, home slot, legal receptacles (authored category-to-receptacle
 allowlists), owner and habit spots (personal), and concrete chain locations (routine).
 """
@@ -182,6 +183,10 @@ def map_priors_document(doc: Mapping[str, Any], fallback: Mapping[str, Any]) -> 
             if ms:
                 put(f"meal.{meal}_hour", ms, e, "activity.hour_profile",
                     f"eating onsets in clock hours [{lo}, {hi}) -> mean/sd (derived split of a measured profile)")
+        leisure = sorted(a for a in fallback["leisure.weights"]["value"] if a in e["value"])
+        if leisure:
+            put("leisure.hour_profile", {a: [float(x) for x in e["value"][a]] for a in leisure}, e,
+                "activity.hour_profile", f"onset profiles of {leisure} (habitual hours of the residents)")
         if "watching_tv" in e["value"]:
             tv = np.asarray(e["value"]["watching_tv"], dtype=float)
             if tv[:18].sum() > 0 and tv.sum() > 0:
@@ -591,6 +596,10 @@ class Resident:
     takes_medication: bool
     bedroom: int  # region index
     pref_region: int  # region index of free-time activities
+    # persona: habitual clock hours (before the chronotype offset) of each meal's onset and of
+    # each free-time activity, fixed for the household (see :func:`draw_persona`)
+    meal_hours: tuple[tuple[str, float], ...] = ()
+    free_time_hours: tuple[tuple[str, float], ...] = ()
 
 
 @dataclass(frozen=True)
@@ -686,12 +695,14 @@ def draw_household(priors: HouseholdPriors, space: PlacementSpace, *, root_seed:
             exclusions.append(("resident", f"r{i}", "no_bedroom_sleeps_in_" + space.regions[bed].room_type))
         ptype = pref_types[int(g.integers(len(pref_types)))] if pref_types else "living_room"
         pref = bed if ptype == "bedroom" else _choose_region(space, [ptype, "living_room"], g)
+        meal_hours, free_time_hours = draw_persona(
+            priors, seeded_rng(root_seed, scene, "shared", 0, "household", "persona", i))
         residents.append(Resident(
             resident_id=opaque_id(secret, scene, "resident", i, prefix="res_"), index=i,
             chronotype_h=float(g.normal(0.0, priors["sleep.chronotype_sd_h"])),
             worker=bool(g.random() < priors["work.prob_worker"]),
             takes_medication=bool(g.random() < priors["medication.prob_resident"]),
-            bedroom=int(bed), pref_region=int(pref)))
+            bedroom=int(bed), pref_region=int(pref), meal_hours=meal_hours, free_time_hours=free_time_hours))
 
     # --- objects: how many of which category -------------------------------------------
     go = seeded_rng(root_seed, scene, "shared", 0, "household", "objects")
@@ -852,6 +863,48 @@ def draw_household(priors: HouseholdPriors, space: PlacementSpace, *, root_seed:
                             {p.name: p.origin for p in priors.params.values()})
 
 
+def meal_habit_split(priors: HouseholdPriors, meal: str) -> tuple[float, float]:
+    """``(between_sd_h, day_sd_h)`` of a meal's onset: the day-to-day sd of one resident around
+    their habitual time and the spread of habitual times between residents. Together they
+    keep the population sd fitted from the sources (``meal.<meal>_hour``)."""
+    _, sd = priors[f"meal.{meal}_hour"]
+    day = min(float(sd), float(priors["persona.meal_day_sd_h"]))
+    return math.sqrt(max(float(sd) ** 2 - day**2, 0.0)), day
+
+
+def draw_persona(priors: HouseholdPriors, g: np.random.Generator
+                 ) -> tuple[tuple[tuple[str, float], ...], tuple[tuple[str, float], ...]]:
+    """One resident's habitual hours: ``(meal_hours, free_time_hours)``, each ``((name, hour), ...)``.
+
+    A meal's habitual onset is the population mean plus the between-resident spread
+    (:func:`meal_habit_split`), kept inside the meal's window and the waking day of the
+    population's sleep anchors (a habit past bedtime would skip that meal every day). A free-time activity's habitual
+    hour is drawn from its measured onset profile (``leisure.hour_profile``; uniform where none
+    is known) restricted to the waking window of the population's sleep anchors.
+    """
+    wake, _ = priors["sleep.wake_hour"]
+    bed, _ = priors["sleep.bed_hour"]
+    meals = []
+    for m in MEALS:
+        mu, _ = priors[f"meal.{m}_hour"]
+        between, _ = meal_habit_split(priors, m)
+        lo, hi = MEAL_WINDOWS[m]
+        lo, hi = max(lo, float(wake) + 0.25), min(hi - 0.5, float(bed) - 1.0)
+        meals.append((m, round(float(np.clip(float(mu) + between * g.standard_normal(), lo, max(lo, hi))), 6)))
+    lo, hi = float(wake) + 1.0, float(bed) - 0.5
+    profiles = priors["leisure.hour_profile"]
+    hours = np.arange(int(math.floor(lo)), int(math.ceil(hi)))
+    free = []
+    for a in sorted(priors["leisure.weights"]):
+        prof = profiles.get(a)
+        w = np.ones(len(hours)) if not prof else np.array([float(prof[h % 24]) for h in hours])
+        if w.sum() <= 0:
+            w = np.ones(len(hours))
+        h = int(hours[int(g.choice(len(hours), p=w / w.sum()))])
+        free.append((a, round(float(np.clip(h + g.random(), lo, hi)), 6)))
+    return tuple(meals), tuple(free)
+
+
 def _draw_regime(weights: dict[str, float], g: np.random.Generator) -> str:
     """A category's mobility regime, drawn by its regime weights."""
     names = [r for r in REGIMES if r in weights]
@@ -961,7 +1014,9 @@ def profile_document(profile: HouseholdProfile, space: PlacementSpace, priors: H
     residents = [{"resident_id": r.resident_id, "index": r.index, "chronotype_h": round(r.chronotype_h, 6),
                   "worker": r.worker, "takes_medication": r.takes_medication,
                   "bedroom_region": space.regions[r.bedroom].region_id,
-                  "pref_region": space.regions[r.pref_region].region_id} for r in profile.residents]
+                  "pref_region": space.regions[r.pref_region].region_id,
+                  "meal_hours": dict(r.meal_hours), "free_time_hours": dict(r.free_time_hours)}
+                 for r in profile.residents]
     objects = []
     for o in profile.objects:
         objects.append({

@@ -3,11 +3,12 @@
 One pass per household, in time order, no daily reset:
 
 1. **Residents** (:func:`simulate_residents`): per resident-day an explicit-duration,
-   time-inhomogeneous activity schedule - sleep/wake anchors, meals (prep, eat, wash) with
-   joint meals across residents, work or outings, hygiene, toileting, medication, chores,
-   free time from a router that mixes the measured successor statistics P(next | previous)
-   (ARAS) with the hour-dependent weights, night toilet trips - then region stays with
-   micro-excursions. Shared by all three worlds.
+   time-inhomogeneous activity schedule - sleep/wake anchors, meals (prep, eat, wash) around
+   the resident's habitual times with joint meals across residents, work or outings,
+   hygiene, toileting, medication, chores, free time from a router that mixes the measured
+   successor statistics P(next | previous) (ARAS) with the hour-dependent weights and
+   favours each activity near the resident's habitual hour for it, night toilet trips - then
+   region stays with micro-excursions. Shared by all three worlds.
 2. **Routine world objects** (:func:`simulate_objects`): routine objects follow activity
    chains with chain-specific locations and waits (dishes wait in the sink for washing up);
    personal objects alternate placed / carried by their owner with drops and delayed
@@ -50,6 +51,7 @@ from .household import (
     HouseholdProfile,
     PlacementSpace,
     behaviour,
+    meal_habit_split,
 )
 from .seeding import rng as seeded_rng
 
@@ -233,7 +235,9 @@ def simulate_residents(profile: HouseholdProfile, space: PlacementSpace, priors:
     exceptions: list[tuple[int, int, str]] = []
     wake_mu, wake_sd = priors["sleep.wake_hour"]
     bed_mu, bed_sd = priors["sleep.bed_hour"]
-    meal_anchor = {m: priors[f"meal.{m}_hour"] for m in MEALS}
+    meal_day_sd = {m: meal_habit_split(priors, m)[1] for m in MEALS}
+    band_sd = float(priors["persona.free_time_band_sd_h"])
+    band_floor = float(priors["persona.free_time_floor"])
     leis_w = priors["leisure.weights"]
     leis_d = priors["leisure.duration"]
     tv_boost = float(priors["leisure.evening_tv_boost"])
@@ -241,6 +245,8 @@ def simulate_residents(profile: HouseholdProfile, space: PlacementSpace, priors:
     leis_names = sorted(leis_w)
     leis_base = np.array([leis_w[a] for a in leis_names], dtype=float)
     tv_i = leis_names.index("watching_tv") if "watching_tv" in leis_names else -1
+    habit_h = {res.index: np.array([dict(res.free_time_hours).get(a, np.nan) for a in leis_names])
+               for res in profile.residents}
     successor = priors["activity.successor"]
     succ_w = float(priors["activity.successor_weight"])
     prev_bed = [0.0] * n_res
@@ -304,8 +310,7 @@ def simulate_residents(profile: HouseholdProfile, space: PlacementSpace, priors:
                 if g.random() < priors["meal.skip_prob"]:
                     exceptions.append((day, r, f"skipped_{m}"))
                     continue
-                mu, sd = meal_anchor[m]
-                onset = base + float(g.normal(mu, sd)) * HOUR + off
+                onset = base + float(g.normal(dict(res.meal_hours)[m], meal_day_sd[m])) * HOUR + off
                 eat_d = _lognormal(g, priors["meal.eat_duration"])
                 key = (day, m)
                 if r > 0 and key in joint_eat and g.random() < priors["meal.joint_prob"]:
@@ -348,12 +353,17 @@ def simulate_residents(profile: HouseholdProfile, space: PlacementSpace, priors:
                     w = leis_base.copy()
                     if tv_i >= 0 and hour >= 18:
                         w[tv_i] *= tv_boost
+                    band = habit_band(hour - off / HOUR, habit_h[r], band_sd, band_floor)
                     if not res.worker and 9 <= hour < 17:
                         w = np.append(w, leis_w.get("using_computer", 0.2))
+                        band = np.append(band, 1.0)
                         names = [*leis_names, "working"]
                     else:
                         names = leis_names
-                    p = _route(w, names, successor.get(prev), succ_w)
+                    # the persona's habit multiplies the router (measured successor order mixed
+                    # with the hourly propensity): the research note's product of the two
+                    p = _route(w, names, successor.get(prev), succ_w) * band
+                    p = p / p.sum()
                     act = names[int(g.choice(len(names), p=p))]
                     d = min(_lognormal(g, leis_d[act]), b - t)
                     if b - (t + d) < 300.0:
@@ -381,6 +391,15 @@ def simulate_residents(profile: HouseholdProfile, space: PlacementSpace, priors:
         kind=np.array([x[6] for x in rows], dtype=object))
     stays = _stays(acts, profile, space, priors, root_seed=root_seed, days=days)
     return acts, stays, exceptions
+
+
+def habit_band(hour: float, habits: np.ndarray, sd_h: float, floor: float) -> np.ndarray:
+    """Router factor of each free-time activity at ``hour``: ``floor`` plus the rest of
+    a circular Gaussian (sd ``sd_h``) around the resident's habitual hour; 1 where the
+    activity has no habit (NaN)."""
+    d = np.abs((hour - habits + 12.0) % 24.0 - 12.0)
+    f = floor + (1.0 - floor) * np.exp(-0.5 * (d / sd_h) ** 2)
+    return np.where(np.isnan(habits), 1.0, f)
 
 
 def _route(propensity: np.ndarray, names: list[str], successor: Mapping[str, float] | None,

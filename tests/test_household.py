@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections import Counter
 
+import numpy as np
 import pytest
 
 from evoworld_build import household as H
@@ -169,6 +170,46 @@ def test_priors_from_real_document(real_priors_doc):
         assert "priors:" in pri.params[name].provenance
     wake = real_priors_doc["parameters"]["schedule.sleep_anchors"]["value"]["wake"]["mean_h"]
     assert pri["sleep.wake_hour"][0] == pytest.approx(wake)
+    # the residents' habitual free-time hours are drawn from the measured onset profiles
+    prof = pri["leisure.hour_profile"]
+    measured = real_priors_doc["parameters"]["activity.hour_profile"]["value"]
+    assert set(prof) == set(pri["leisure.weights"]) & set(measured)
+    assert prof["reading"] == pytest.approx(measured["reading"])
+
+
+def test_persona_keeps_the_population_meal_spread():
+    """A resident's meal habit plus its day-to-day jitter reproduce the population's onset sd
+    (the sources' meal.<m>_hour); habits stay inside the meal window and the waking day."""
+    pri = H.HouseholdPriors.fallback_only().with_value("meal.lunch_hour", [12.5, 1.0])
+    between, day = H.meal_habit_split(pri, "lunch")
+    assert day == pytest.approx(0.5) and between == pytest.approx(np.sqrt(1.0 - 0.25))
+    g = np.random.default_rng(3)
+    habits = np.array([dict(H.draw_persona(pri, g)[0])["lunch"] for _ in range(3000)])
+    assert habits.mean() == pytest.approx(12.5, abs=0.05)
+    assert habits.std() == pytest.approx(between, abs=0.05)
+    assert np.sqrt(habits.var() + day**2) == pytest.approx(1.0, abs=0.05)  # population sd kept
+    # a meal sd below the day-to-day sd: everyone shares the habit, days carry the whole sd
+    tight = pri.with_value("meal.lunch_hour", [12.5, 0.3])
+    assert H.meal_habit_split(tight, "lunch") == (0.0, pytest.approx(0.3))
+    # a dinner habit past bedtime would skip dinner every day: clipped to an hour before bed
+    late = pri.with_value("meal.dinner_hour", [24.0, 3.0])
+    bed = pri["sleep.bed_hour"][0]
+    dinners = [dict(H.draw_persona(late, g)[0])["dinner"] for _ in range(300)]
+    assert max(dinners) <= bed - 1.0 + 1e-9 and min(dinners) >= H.MEAL_WINDOWS["dinner"][0]
+
+
+def test_persona_free_time_hours_follow_the_measured_profile():
+    pri = H.HouseholdPriors.fallback_only()
+    evening = [0.0] * 24
+    evening[20] = 1.0
+    pri = pri.with_value("leisure.hour_profile", {"reading": evening})
+    g = np.random.default_rng(5)
+    for _ in range(50):
+        free = dict(H.draw_persona(pri, g)[1])
+        assert set(free) == set(pri["leisure.weights"])
+        assert 20.0 <= free["reading"] < 21.0
+        # no profile: anywhere in the waking window of the sleep anchors
+        assert pri["sleep.wake_hour"][0] + 1.0 <= free["exercise"] <= pri["sleep.bed_hour"][0] - 0.5
 
 
 @pytest.mark.slow

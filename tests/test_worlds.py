@@ -124,8 +124,10 @@ def test_changing_a_prior_changes_the_worlds(setup):
     for name, value in (("toilet.rate_per_day", 9.0), ("irregular.rate_per_day", 3.0), ("meal.dinner_hour", [21.0, 0.5]),
                         ("personal.use_scale", 0.3), ("activity.successor", {"dressing": {"reading": 1.0}})):
         changed_pri = pri.with_value(name, value)
-        # use_scale enters the household profile (the owners' trigger table), so redraw it
-        p2 = H.draw_household(changed_pri, space, root_seed=42, n_residents=2) if name == "personal.use_scale" else prof
+        # use_scale and the meal hours enter the household profile (the owners' trigger table,
+        # the residents' habitual meal times), so redraw it
+        redraw = name in ("personal.use_scale", "meal.dinner_hour")
+        p2 = H.draw_household(changed_pri, space, root_seed=42, n_residents=2) if redraw else prof
         changed = W.generate(p2, space, changed_pri, root_seed=42, days=7)
         same = (len(changed.activities) == len(base.activities)
                 and np.array_equal(changed.activities.start, base.activities.start)
@@ -157,6 +159,54 @@ def test_free_time_router_follows_the_successor_prior(setup):
     base = follow_share(pri.with_value("activity.successor", {}))
     steered = follow_share(pri.with_value("activity.successor", to_reading).with_value("activity.successor_weight", 0.9))
     assert steered > base + 0.3, (base, steered)
+
+
+def test_habit_band_is_a_circular_gaussian_with_a_floor():
+    habits = np.array([20.0, 23.5, np.nan])
+    f = W.habit_band(20.0, habits, 1.0, 0.1)
+    assert f[0] == pytest.approx(1.0) and f[2] == 1.0  # no habit: the base weight
+    assert f[1] == pytest.approx(0.1 + 0.9 * np.exp(-0.5 * 3.5**2))
+    # circular: 1 h after midnight is 1.5 h from a 23.5 h habit
+    assert W.habit_band(1.0, habits, 1.0, 0.1)[1] == pytest.approx(0.1 + 0.9 * np.exp(-0.5 * 1.5**2))
+    assert W.habit_band(8.0, habits, 1.0, 0.1)[0] == pytest.approx(0.1, abs=1e-6)
+
+
+def test_residents_keep_their_habitual_times(setup):
+    """Resident schedules are fixed at the household level: each resident's breakfast starts
+    near their own habit every day, and free-time activities cluster around the resident's
+    habitual hour instead of spreading over the day."""
+    space, _, _ = setup
+    pri = H.HouseholdPriors.fallback_only().with_value("meal.breakfast_hour", [8.0, 1.5])
+    prof = H.draw_household(pri, space, root_seed=7, n_residents=2)
+    acts, _, exceptions = W.simulate_residents(prof, space, pri, root_seed=7, days=DAYS)
+    shifted = {(d, r) for d, r, label in exceptions if label == "shifted_day"}
+    for res in prof.residents:
+        sel = (acts.resident == res.index) & (acts.activity == "meal_preparation") & (acts.meal == "breakfast")
+        days = (acts.start[sel] // W.DAY).astype(int)
+        keep = np.array([(int(d), res.index) not in shifted for d in days], dtype=bool)
+        onset = (acts.start[sel][keep] % W.DAY) / W.HOUR - res.chronotype_h
+        assert len(onset) >= DAYS // 2
+        # day-to-day sd 0.5 h (plus insertion delays), well below the population's 1.5 h
+        assert onset.std() < 0.8, onset.std()
+        assert abs(np.median(onset) - dict(res.meal_hours)["breakfast"]) < 0.5
+    # free time: onsets sit within 2 h of the resident's habit far more often than without
+    # the band (floor 1: the router ignores the habit)
+
+    def near_share(priors):
+        acts, _, _ = W.simulate_residents(prof, space, priors, root_seed=7, days=DAYS)
+        near = total = 0
+        for res in prof.residents:
+            for act, habit in res.free_time_hours:
+                sel = (acts.resident == res.index) & (acts.activity == act)
+                h = (acts.start[sel] % W.DAY) / W.HOUR - res.chronotype_h
+                d = np.abs((h - habit + 12.0) % 24.0 - 12.0)
+                near += int((d <= 2.0).sum())
+                total += len(d)
+        return near / max(1, total), total
+
+    banded, n = near_share(pri)
+    flat, _ = near_share(pri.with_value("persona.free_time_floor", 1.0))
+    assert n > 100 and banded > flat + 0.15, (banded, flat, n)
 
 
 def test_router_mixes_successor_and_hourly_propensity():
@@ -220,13 +270,15 @@ def test_real_default_house_fairness(real_paired):
 
 
 @pytest.mark.slow
-def test_real_default_house_random_control_is_flat_in_clock_time(real_paired):
-    """The random control spreads episodes uniformly over its window: the relocation hours of
-    routine objects sit within 0.1 bit of uniform there. (The routine world's banding and the
-    marginal-placement distance are reported by the world report, not asserted: the default
-    house misses both, see manifests/household/definitions.json.)"""
+def test_real_default_house_is_banded_and_its_random_control_flat(real_paired):
+    """The residents' habitual times band the routine world's routine-object relocations in
+    clock time (the world report's check: at least time_banding_margin_bits below the random
+    control), while the random control spreads episodes uniformly over its window, within
+    0.1 bit of uniform. (The marginal-placement distance is reported, not asserted: the
+    default house misses it, see manifests/household/definitions.json.)"""
     tb = R.time_banding(R.realized_stats(real_paired, "routine"), R.realized_stats(real_paired, "random"))
     assert abs(tb["random"]["routine"] - tb["uniform_window_bits"]) < 0.1, tb
+    assert tb["ok"], tb
     oc = R.occupancy_distance(real_paired)
     assert set(oc["per_regime"]) == {o.regime for o in real_paired.profile.objects}
     assert 0.0 < oc["mean_tv_moving"] < 1.0
