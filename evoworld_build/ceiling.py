@@ -33,7 +33,8 @@ with validate-solvability on the default seed, with Reference minus Last Seen SR
 through the shared planner, routine / random):
 
 - evo-house-003 (default, 4 residents): sequence gap +3, SR gains +3.1 / +2.5; with the
-  residents' habitual times (personas): gap +5.9, SR gains +2.5 / +4.3;
+  residents' habitual times (personas): gap +5.9, SR gains +2.5 / +4.3; and with
+  episode ends permuted within dwell classes: gap +4.5, SR gains +3.1 / +7.5;
 - evo-house-003 drawn with 1 resident: gap +8, gains -0.6 / +5.0;
 - evo-house-006 (2 residents, 7 rooms): gap +12.5, gains +6.4 / +5.7;
 - evo-house-008 (1 resident, 8 rooms): gap +12, gains +7.7 / +1.5;

@@ -1327,13 +1327,25 @@ def _random_plan(routine: World, profile: HouseholdProfile, space: PlacementSpac
     end_sorted = ep_end[order]
     groups: dict[int, np.ndarray] = {}
     mixed = 0
+    # episode ends split further into dwell classes: a destination followed by one of the
+    # longest dwells in the routine world goes to a position followed by one of the longest in
+    # the new timeline, so each receptacle keeps its share of the object's time
+    n_cls = int(d["random_dwell_classes"])
+    dwell_r = _following_dwell(ev.t, ev.obj, days * DAY)[order]
+    dwell_x = _following_dwell(t_sorted, obj_sorted, days * DAY)
     for o in range(len(profile.objects)):
         pos = np.flatnonzero((obj_sorted == o) & rel_sorted)
         if not len(pos):
             continue
         grp = end_sorted[pos].astype(np.int64)
+        grp_dest, grp_pos = grp.copy(), grp.copy()
+        ends = np.flatnonzero(grp == 1)
+        if n_cls > 1 and len(ends) >= n_cls:
+            grp_dest[ends] = 1 + _rank_classes(dwell_r[pos[ends]], n_cls)
+            grp_pos[ends] = 1 + _rank_classes(dwell_x[pos[ends]], n_cls)
         g_o = g if o not in retime else seeded_rng(root_seed, scene, "random", 0, "destinations", o, int(retime[o]))
-        dest, borrowed = _arrange_grouped(rec_sorted[pos], grp, int(home[o]), g_o)
+        dest, borrowed = _arrange_grouped(rec_sorted[pos], grp_dest, int(home[o]), g_o, grp_pos)
+        grp = grp_pos
         # the last destination is the routine world's last one: the end state of the horizon is
         # then the routine world's, which is known to fit, so no object is left waiting at the end
         routine_pos = np.flatnonzero((ev.obj == o) & reloc)
@@ -1359,6 +1371,23 @@ def _random_plan(routine: World, profile: HouseholdProfile, space: PlacementSpac
     return {"t": t_sorted, "final_slot": final_slot, "obj": obj_sorted, "rec": rec_sorted, "rel": rel_sorted, "home": home, "rel_pos": rel_pos,
             "stats": {"within_target": target_within, "within_achieved": within, "object_days_kept_in_time": kept_days,
                       "group_borrows": mixed}}
+
+
+def _following_dwell(t: np.ndarray, obj: np.ndarray, horizon: float) -> np.ndarray:
+    """Per event, the time until the same object's next event (the horizon for its last)."""
+    out = np.empty(len(t))
+    for o in np.unique(obj):
+        idx = np.flatnonzero(obj == o)
+        idx = idx[np.argsort(t[idx], kind="stable")]
+        out[idx] = np.diff(np.append(t[idx], horizon))
+    return out
+
+
+def _rank_classes(x: np.ndarray, k: int) -> np.ndarray:
+    """Class 0..k-1 of each value by its rank (equal-count classes, ties by position)."""
+    rank = np.empty(len(x), dtype=np.int64)
+    rank[np.argsort(x, kind="stable")] = np.arange(len(x))
+    return rank * k // len(x)
 
 
 def _end_slots(ev: EventLog, rec: np.ndarray, rel_pos: dict[int, np.ndarray], profile: HouseholdProfile,
@@ -1702,18 +1731,23 @@ def _repair(dest: np.ndarray, home: int, g: np.random.Generator, rounds: int = 0
     return out
 
 
-def _arrange_grouped(dest: np.ndarray, grp: np.ndarray, home: int, g: np.random.Generator) -> tuple[np.ndarray, int]:
+def _arrange_grouped(dest: np.ndarray, grp: np.ndarray, home: int, g: np.random.Generator,
+                     pos_grp: np.ndarray | None = None) -> tuple[np.ndarray, int]:
     """Random order of an object's destinations that keeps, per position, the group of the
-    destination (0 = inside an episode, short dwell; 1 = last of an episode, long dwell).
+    destination (0 = inside an episode, short dwell; 1.. = last of an episode, long dwell,
+    possibly split into classes by dwell length).
 
     Permuting over all positions would move transient destinations (sink, table) onto the
-    long dwells between episodes and overfill them; permuting within the two groups keeps
-    the multiset of long-dwell locations, hence receptacle occupancy, while removing order.
-    No move goes onto the current receptacle; a choice must leave the remaining multiset
-    orderable; when the position's group offers no such choice one destination is borrowed
-    from the other group (counted). Returns (dest, borrows).
+    long dwells between episodes and overfill them; permuting within groups keeps the
+    multiset of long-dwell locations, hence receptacle occupancy, while removing order.
+    ``grp`` labels the destinations, ``pos_grp`` (default ``grp``) the positions; each label
+    must count as many of both. No move goes onto the current receptacle; a choice must
+    leave the remaining multiset orderable; when the position's group offers no such choice
+    one destination is borrowed from the nearest other group (counted). Returns (dest, borrows).
     """
-    rem: list[dict[int, int]] = [{}, {}]
+    pos_grp = grp if pos_grp is None else pos_grp
+    n_grp = int(max(grp.max(initial=0), pos_grp.max(initial=0))) + 1
+    rem: list[dict[int, int]] = [{} for _ in range(n_grp)]
     tot: dict[int, int] = {}
     for v, k in zip(dest.tolist(), grp.tolist(), strict=True):
         rem[k][v] = rem[k].get(v, 0) + 1
@@ -1722,7 +1756,7 @@ def _arrange_grouped(dest: np.ndarray, grp: np.ndarray, home: int, g: np.random.
     prev, borrows = home, 0
     m = len(dest)
     for k in range(len(dest)):
-        gk = int(grp[k])
+        gk = int(pos_grp[k])
         pick = None
         # the rest stays orderable after any choice v != prev, except when m is odd and one
         # value holds (m + 1) / 2 of the rest: then that value is forced (it is never prev)
@@ -1730,7 +1764,7 @@ def _arrange_grouped(dest: np.ndarray, grp: np.ndarray, home: int, g: np.random.
         forced = None
         if m % 2 == 1 and 2 * c == m + 1:
             forced = next(v for v in sorted(tot) if tot[v] == c)
-        for src in (gk, 1 - gk):
+        for src in sorted(range(n_grp), key=lambda x: (abs(x - gk), x)):
             if forced is not None:
                 cands = [forced] if rem[src].get(forced, 0) > 0 else []
             else:

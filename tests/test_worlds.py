@@ -74,6 +74,38 @@ def test_random_control_keeps_moves_and_destinations(paired):
     assert (ev.actor == -1).all() and set(ev.cause.tolist()) == {W.CAUSES.index("random_control")}
 
 
+def test_dwell_classes_hold_marginal_placement(setup, paired, monkeypatch):
+    """Episode ends permuted within dwell classes: the random control moves each object's
+    time share per receptacle less than with the inside / end groups alone."""
+    space, pri, prof = setup
+    classed = R.occupancy_distance(paired)["mean_tv_moving"]
+    d = {**W.definitions(), "random_dwell_classes": 1}
+    monkeypatch.setattr(W, "definitions", lambda: d)
+    one_class = W.generate(prof, space, pri, root_seed=42, days=DAYS)
+    assert R.fairness(one_class)["ok"]
+    assert classed < R.occupancy_distance(one_class)["mean_tv_moving"] - 0.01, classed
+
+
+def test_rank_classes_and_following_dwell():
+    assert W._rank_classes(np.array([5.0, 1.0, 3.0, 9.0, 7.0, 2.0]), 3).tolist() == [1, 0, 1, 2, 2, 0]
+    t = np.array([0.0, 10.0, 4.0, 30.0])
+    obj = np.array([0, 0, 1, 1])
+    assert W._following_dwell(t, obj, 100.0).tolist() == [10.0, 90.0, 26.0, 70.0]
+
+
+def test_arrange_grouped_puts_each_destination_on_a_position_of_its_class():
+    g = np.random.default_rng(0)
+    # destinations 1, 2 were followed by long dwells (class 2), 3, 4 by short ones (class 1);
+    # the positions' classes come from the new timeline
+    dest = np.array([1, 3, 2, 4])
+    grp = np.array([2, 1, 2, 1])
+    pos_grp = np.array([1, 1, 2, 2])
+    for _ in range(20):
+        out, borrows = W._arrange_grouped(dest, grp, home=0, g=g, pos_grp=pos_grp)
+        assert borrows == 0 and sorted(out.tolist()) == [1, 2, 3, 4]
+        assert set(out[:2].tolist()) == {3, 4} and set(out[2:].tolist()) == {1, 2}
+
+
 def test_random_control_records_what_cannot_be_placed(setup, monkeypatch):
     """A receptacle that never has room (all its slots held for the whole horizon) cannot
     be visited: the random control must not abort; it keeps every other object's moves and
