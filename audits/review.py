@@ -104,6 +104,8 @@ def _map_png(inp: AuditInputs, r, path: Path) -> None:
 
 def _sheet(inp: AuditInputs, r) -> str:
     hist = inp.history.to_pandas().set_index("evidence_id")
+    # a row the episodes of several splits reference sits in each split's history file
+    hist = hist[~hist.index.duplicated()]
     lines = [f"# Review item {r.episode_id}", "", "## Episode", ""]
     for c in ("task_type", "split", "scene_id", "target_category", "query_time", "target_description",
               "language_goal", "question", "world_variant", "mobility", "current_state", "transition_class",
