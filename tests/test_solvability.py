@@ -211,11 +211,24 @@ def test_validate_end_to_end_with_baseline_agents(scene, tmp_path):
 
 
 @pytest.mark.slow
-def test_gate_on_every_retained_episode(scene, seed):
-    """The issue's gate: the oracle solves 100% of retained navigation episodes (all splits)."""
-    gate = solvability.oracle_gate(scene, list(evaluator.SPLITS), root_seed=seed, p=MetricParams.from_manifest(),
-                                   task=TaskParams.from_manifest())
-    assert gate["passed"], f"{len(gate['failures'])} unsolved, first: {gate['failures'][:2]}"
+def test_gate_on_every_retained_episode(scene, seed, tmp_path):
+    """The issue's gate: the oracle solves 100% of retained navigation episodes (all splits).
+    The fixture build skips the build's gate, so it still holds the invalid simulator
+    episodes a build excludes: at most oracle_unsolvable_max_share of them, and after the
+    build's exclusion (their pair groups dropped) the oracle solves every one left."""
+    import shutil
+
+    p, task = MetricParams.from_manifest(), TaskParams.from_manifest()
+    gate = solvability.oracle_gate(scene, list(evaluator.SPLITS), root_seed=seed, p=p, task=task)
+    bad = release.unsolvable_to_exclude(gate, float(release.release_params()["oracle_unsolvable_max_share"]))
+    assert bad is not None, f"{len(gate['failures'])} unsolved of {gate['episodes']}: {gate['failures'][:2]}"
+    kept = tmp_path / scene.name  # a copy: the module's other tests share the fixture build
+    shutil.copytree(scene, kept, ignore=lambda d, names: ["stages"] if Path(d) == scene else [])
+    (kept / "stages").symlink_to(scene / "stages")  # stage outputs are only read
+    release.drop_episodes(kept, set(release.unsolvable_exclusions([kept], set(bad))))
+    again = solvability.oracle_gate(kept, list(evaluator.SPLITS), root_seed=seed, p=p, task=task)
+    assert again["passed"], again["failures"][:2]
+    assert again["episodes"] <= gate["episodes"] - len(bad)
 
 
 def test_baseline_agent_speaks_the_protocol(scene, tmp_path):
