@@ -649,7 +649,8 @@ def format_report(rep: dict[str, Any]) -> str:
                      f"decile distance {x['decile_rel_diff']:.3f}, KS {x['ks']}  "
                      f"{'ok' if x['ok'] else 'NOT ok'}")
     rc = f.get("random_control", {})
-    lines.append(f"  random control: {rc.get('placements', 1)} placement passes, {rc.get('slot_swaps_total', 0)} swaps, "
+    lines.append(f"  random control: {rc.get('dwell_classes', 1)} dwell classes, "
+                 f"{rc.get('placements', 1)} placement passes, {rc.get('slot_swaps_total', 0)} swaps, "
                  f"{rc.get('reorders_total', 0)} reorders, {rc.get('end_repairs', 0)} end repairs, "
                  f"{rc.get('retimed_objects', 0)} objects re-timed, "
                  f"{rc.get('postponed_events', 0)} moves postponed ({rc.get('long_waits', 0)} over a day); "

@@ -1206,9 +1206,7 @@ def randomize(routine: World, profile: HouseholdProfile, space: PlacementSpace, 
     (reported by the fairness report), never an exception that aborts a build.
     """
     d = definitions()
-    retime: dict[int, int] = {}
     best: World | None = None
-    repairs = 0
     totals = {"placements": 0, "slot_swaps_total": 0, "reorders_total": 0}
 
     def place(plan: dict[str, Any], rec: np.ndarray) -> tuple[World, dict[str, Any]]:
@@ -1218,32 +1216,39 @@ def randomize(routine: World, profile: HouseholdProfile, space: PlacementSpace, 
         totals["reorders_total"] += world.stats["reorders"]
         return world, info
 
-    for attempt in range(int(d["random_retime_attempts"]) + 1):
-        plan = _random_plan(routine, profile, space, root_seed=root_seed, days=days, retime=retime)
-        rec = plan["rec"].copy()
-        world, info = place(plan, rec)
-        for _ in range(int(d["random_repair_rounds"])):
-            if not info["free_end"] or not _repair_pending(plan, rec, world, info, profile, space):
-                break
-            repairs += 1
-            # place again from the repaired arrangement (it keeps the swaps and reorders of
-            # the last placement, so the same conflicts are not met again)
+    # dwell classes constrain the destination order; when no construction with them places
+    # every move, the construction without them (inside / end groups only) is tried as well
+    for n_cls in dict.fromkeys((int(d["random_dwell_classes"]), 1)):
+        retime: dict[int, int] = {}
+        repairs = 0
+        for attempt in range(int(d["random_retime_attempts"]) + 1):
+            plan = _random_plan(routine, profile, space, root_seed=root_seed, days=days, retime=retime,
+                                dwell_classes=n_cls)
+            rec = plan["rec"].copy()
             world, info = place(plan, rec)
-        if best is None or world.stats["dropped_at_horizon"] < best.stats["dropped_at_horizon"]:
-            best = world
-        if not info["free_end"]:
+            for _ in range(int(d["random_repair_rounds"])):
+                if not info["free_end"] or not _repair_pending(plan, rec, world, info, profile, space):
+                    break
+                repairs += 1
+                # place again from the repaired arrangement (it keeps the swaps and reorders of
+                # the last placement, so the same conflicts are not met again)
+                world, info = place(plan, rec)
+            if best is None or world.stats["dropped_at_horizon"] < best.stats["dropped_at_horizon"]:
+                best = world
+                best.stats.update(end_repairs=repairs, retimed_objects=len(retime), dwell_classes=n_cls)
+            if not info["free_end"]:
+                break
+            for o in info["free_end"]:  # a fresh draw of these objects' blocks and order
+                retime[int(o)] = attempt + 1
+        if best is not None and best.stats["dropped_at_horizon"] == 0:
             break
-        for o in info["free_end"]:  # a fresh draw of these objects' blocks and order
-            retime[int(o)] = attempt + 1
     assert best is not None
-    best.stats["end_repairs"] = repairs
-    best.stats["retimed_objects"] = len(retime)
     best.stats.update(totals)
     return best
 
 
 def _random_plan(routine: World, profile: HouseholdProfile, space: PlacementSpace, *, root_seed: int,
-                 days: int, retime: Mapping[int, int] | None = None) -> dict[str, Any]:
+                 days: int, retime: Mapping[int, int] | None = None, dwell_classes: int = 1) -> dict[str, Any]:
     """Phases 1-2 of the random control: episode blocks at uniform times, then each object's
     relocation destinations permuted (groups kept) and the within-region count matched.
     Returns the events in their new time order (``t``, ``obj``, ``rec``, ``rel``) plus what
@@ -1330,7 +1335,7 @@ def _random_plan(routine: World, profile: HouseholdProfile, space: PlacementSpac
     # episode ends split further into dwell classes: a destination followed by one of the
     # longest dwells in the routine world goes to a position followed by one of the longest in
     # the new timeline, so each receptacle keeps its share of the object's time
-    n_cls = int(d["random_dwell_classes"])
+    n_cls = int(dwell_classes)
     dwell_r = _following_dwell(ev.t, ev.obj, days * DAY)[order]
     dwell_x = _following_dwell(t_sorted, obj_sorted, days * DAY)
     for o in range(len(profile.objects)):

@@ -79,10 +79,13 @@ def test_dwell_classes_hold_marginal_placement(setup, paired, monkeypatch):
     time share per receptacle less than with the inside / end groups alone."""
     space, pri, prof = setup
     classed = R.occupancy_distance(paired)["mean_tv_moving"]
+    n_classes = int(W.definitions()["random_dwell_classes"])
     d = {**W.definitions(), "random_dwell_classes": 1}
     monkeypatch.setattr(W, "definitions", lambda: d)
     one_class = W.generate(prof, space, pri, root_seed=42, days=DAYS)
     assert R.fairness(one_class)["ok"]
+    assert n_classes > 1 and paired.worlds["random"].stats["dwell_classes"] == n_classes
+    assert one_class.worlds["random"].stats["dwell_classes"] == 1
     assert classed < R.occupancy_distance(one_class)["mean_tv_moving"] - 0.01, classed
 
 
