@@ -878,9 +878,9 @@ def draw_persona(priors: HouseholdPriors, g: np.random.Generator
 
     A meal's habitual onset is the population mean plus the between-resident spread
     (:func:`meal_habit_split`), kept inside the meal's window and the waking day of the
-    population's sleep anchors (a habit past bedtime would skip that meal every day). A free-time activity's habitual
-    hour is drawn from its measured onset profile (``leisure.hour_profile``; uniform where none
-    is known) restricted to the waking window of the population's sleep anchors.
+    population's sleep anchors (a habit past bedtime would skip that meal every day). A
+    free-time activity's habitual hour is drawn from its measured onset profile
+    (``leisure.hour_profile``; uniform where none is known) inside that waking day.
     """
     wake, _ = priors["sleep.wake_hour"]
     bed, _ = priors["sleep.bed_hour"]

@@ -247,6 +247,7 @@ def simulate_residents(profile: HouseholdProfile, space: PlacementSpace, priors:
     tv_i = leis_names.index("watching_tv") if "watching_tv" in leis_names else -1
     habit_h = {res.index: np.array([dict(res.free_time_hours).get(a, np.nan) for a in leis_names])
                for res in profile.residents}
+    meal_h = {res.index: dict(res.meal_hours) for res in profile.residents}
     successor = priors["activity.successor"]
     succ_w = float(priors["activity.successor_weight"])
     prev_bed = [0.0] * n_res
@@ -310,7 +311,7 @@ def simulate_residents(profile: HouseholdProfile, space: PlacementSpace, priors:
                 if g.random() < priors["meal.skip_prob"]:
                     exceptions.append((day, r, f"skipped_{m}"))
                     continue
-                onset = base + float(g.normal(dict(res.meal_hours)[m], meal_day_sd[m])) * HOUR + off
+                onset = base + float(g.normal(meal_h[r][m], meal_day_sd[m])) * HOUR + off
                 eat_d = _lognormal(g, priors["meal.eat_duration"])
                 key = (day, m)
                 if r > 0 and key in joint_eat and g.random() < priors["meal.joint_prob"]:
@@ -1216,11 +1217,11 @@ def randomize(routine: World, profile: HouseholdProfile, space: PlacementSpace, 
         totals["reorders_total"] += world.stats["reorders"]
         return world, info
 
-    # dwell classes constrain the destination order; when no construction with them places
-    # every move, the construction without them (inside / end groups only) is tried as well
-    for n_cls in dict.fromkeys((int(d["random_dwell_classes"]), 1)):
+    def construct(n_cls: int) -> World:
+        """The construction with the fewest unplaced moves over the re-timing attempts."""
         retime: dict[int, int] = {}
         repairs = 0
+        out: World | None = None
         for attempt in range(int(d["random_retime_attempts"]) + 1):
             plan = _random_plan(routine, profile, space, root_seed=root_seed, days=days, retime=retime,
                                 dwell_classes=n_cls)
@@ -1233,14 +1234,23 @@ def randomize(routine: World, profile: HouseholdProfile, space: PlacementSpace, 
                 # place again from the repaired arrangement (it keeps the swaps and reorders of
                 # the last placement, so the same conflicts are not met again)
                 world, info = place(plan, rec)
-            if best is None or world.stats["dropped_at_horizon"] < best.stats["dropped_at_horizon"]:
-                best = world
-                best.stats.update(end_repairs=repairs, retimed_objects=len(retime), dwell_classes=n_cls)
+            if out is None or world.stats["dropped_at_horizon"] < out.stats["dropped_at_horizon"]:
+                out = world
+                out.stats.update(end_repairs=repairs, retimed_objects=len(retime), dwell_classes=n_cls)
             if not info["free_end"]:
                 break
             for o in info["free_end"]:  # a fresh draw of these objects' blocks and order
                 retime[int(o)] = attempt + 1
-        if best is not None and best.stats["dropped_at_horizon"] == 0:
+        assert out is not None
+        return out
+
+    # dwell classes constrain the destination order; when no construction with them places
+    # every move, the construction without them (inside / end groups only) is tried as well
+    for n_cls in dict.fromkeys((int(d["random_dwell_classes"]), 1)):
+        world = construct(n_cls)
+        if best is None or world.stats["dropped_at_horizon"] < best.stats["dropped_at_horizon"]:
+            best = world
+        if best.stats["dropped_at_horizon"] == 0:
             break
     assert best is not None
     best.stats.update(totals)
@@ -1336,8 +1346,9 @@ def _random_plan(routine: World, profile: HouseholdProfile, space: PlacementSpac
     # longest dwells in the routine world goes to a position followed by one of the longest in
     # the new timeline, so each receptacle keeps its share of the object's time
     n_cls = int(dwell_classes)
-    dwell_r = _following_dwell(ev.t, ev.obj, days * DAY)[order]
-    dwell_x = _following_dwell(t_sorted, obj_sorted, days * DAY)
+    if n_cls > 1:
+        dwell_r = _following_dwell(ev.t, ev.obj, days * DAY)[order]
+        dwell_x = _following_dwell(t_sorted, obj_sorted, days * DAY)
     for o in range(len(profile.objects)):
         pos = np.flatnonzero((obj_sorted == o) & rel_sorted)
         if not len(pos):
@@ -1350,14 +1361,13 @@ def _random_plan(routine: World, profile: HouseholdProfile, space: PlacementSpac
             grp_pos[ends] = 1 + _rank_classes(dwell_x[pos[ends]], n_cls)
         g_o = g if o not in retime else seeded_rng(root_seed, scene, "random", 0, "destinations", o, int(retime[o]))
         dest, borrowed = _arrange_grouped(rec_sorted[pos], grp_dest, int(home[o]), g_o, grp_pos)
-        grp = grp_pos
         # the last destination is the routine world's last one: the end state of the horizon is
         # then the routine world's, which is known to fit, so no object is left waiting at the end
         routine_pos = np.flatnonzero((ev.obj == o) & reloc)
         dest = _pin_last(dest, int(ev.to_rec[routine_pos[-1]]), int(home[o]))
         mixed += borrowed
         seqs[o] = pos
-        groups[o] = grp
+        groups[o] = grp_pos  # the within-region swaps keep each position's class
         rec_sorted[pos] = dest
         prev = np.concatenate([[home[o]], dest[:-1]])
         within += int(np.count_nonzero(region[prev] == region[dest]))
@@ -1380,11 +1390,11 @@ def _random_plan(routine: World, profile: HouseholdProfile, space: PlacementSpac
 
 def _following_dwell(t: np.ndarray, obj: np.ndarray, horizon: float) -> np.ndarray:
     """Per event, the time until the same object's next event (the horizon for its last)."""
+    idx = np.lexsort((np.arange(len(t)), t, obj))  # by object, then time
+    nxt = np.append(t[idx][1:], horizon)
+    last = np.append(obj[idx][1:] != obj[idx][:-1], True)
     out = np.empty(len(t))
-    for o in np.unique(obj):
-        idx = np.flatnonzero(obj == o)
-        idx = idx[np.argsort(t[idx], kind="stable")]
-        out[idx] = np.diff(np.append(t[idx], horizon))
+    out[idx] = np.where(last, horizon, nxt) - t[idx]
     return out
 
 
