@@ -42,7 +42,7 @@ import shutil
 import sys
 import tempfile
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -126,6 +126,8 @@ def fit_models(build_dir: str | Path, models_dir: Path, *, scene_id: str | None 
 def build_methods(models: Mapping[str, Path], *, include: Sequence[str] | None = None) -> list[Method]:
     """The methods to run (baselines for every fitted predictor, reference variants if fitted)."""
     py = sys.executable
+    # agents run in their own working folder, so a relative --out must not reach them as is
+    models = {name: Path(path).resolve() for name, path in models.items()}
     methods = []
     for name in predictors.PREDICTORS:
         if name in models:
@@ -318,6 +320,23 @@ def run_method(method: Method, eps: evaluator.SplitEpisodes, rows: Sequence[Mapp
         text = "".join(json.dumps(_jsonable(run.records[r["episode_id"]]), sort_keys=True) + "\n" for r in rows)
         parquet_io.atomic_write_text(log_dir / method.name / "episodes.jsonl", text)
     return run
+
+
+#: Failures that mean the project's own agent broke, not that it searched and missed.
+AGENT_BROKE = ("agent_exited", "protocol_error")
+
+
+def require_agent_ran(run: MethodRun, log: Path) -> None:
+    """Refuse a report in which one of the project's own agents crashed: its SR would read as
+    a search result (every episode a failure) when it is a bug or a broken setup."""
+    broke = [(e, str(r.get("failure"))) for e, r in run.records.items()
+             if str(r.get("failure") or "").startswith(AGENT_BROKE)]
+    if broke:
+        msg = describe(f"the {run.method.name} agent crashed instead of searching", file=log,
+                       record=broke[0][0], expected="episodes that end in STOP, NOT_FOUND or a budget",
+                       found=f"{len(broke)} of {len(run.records)} episodes: {broke[0][1][:400]}",
+                       fix="fix the cause named in the agent's stderr and rerun")
+        raise EvaluationError(msg)
 
 
 def summarize_run(run: MethodRun, eps: evaluator.SplitEpisodes, rows: Sequence[Mapping[str, Any]],
@@ -596,40 +615,48 @@ def paired_world_table(summaries: Sequence[Mapping[str, Any]]) -> dict[str, Any]
 
 def paired_gains(runs: Sequence[MethodRun], p: MetricParams, *, seed_key: str, root_seed: int = 0) -> dict[str, Any]:
     """Each method's SR gain over Last Seen (points) per world, and its routine gain minus its
-    random gain (the paper's contrast), with paired percentile bootstrap intervals: every
-    resample draws the same queries for both methods, so the interval is that of the
-    difference, not of two independent SRs. Resampling unit: the query (its three paired
-    episodes move together). Gains over the shared-planner Last Seen when it ran. The
-    bootstrap root defaults to 0, as in :func:`metrics.summarize`: intervals that go into a
-    public card never depend on a release's secret seed."""
+    random gain (the paper's contrast), with paired percentile bootstrap intervals (see
+    :func:`gain_table`). Gains over the shared-planner Last Seen when it ran. The bootstrap
+    root defaults to 0, as in :func:`metrics.summarize`: intervals that go into a public card
+    never depend on a release's secret seed."""
     base = _gain_reference(runs, lambda r: r.method.name)
     if base is None:
         return {"rows": [], "gain_reference": None}
+    others = [(r.method.name, r.method.label, successes(r.records.values()))
+              for r in runs if r is not base and r.method.ranked]
+    return gain_table(successes(base.records.values()), others, p, base.method.name,
+                      seeding.rng(root_seed, "bootstrap", seed_key))
 
-    def success(run: MethodRun) -> dict[tuple[str, str], float]:
-        return {(rec["query_id"], rec["world_variant"]): float(bool(rec["success"])) for rec in run.records.values()}
 
-    b = success(base)
-    queries = sorted({q for q, _ in b})
+def successes(records: Iterable[Mapping[str, Any]], cluster: Any = None) -> dict[tuple[Any, str], float]:
+    """{(query, world variant): 1.0 or 0.0} of a method's episode records. ``cluster`` (e.g. a
+    household) prefixes the query, so that records of several builds can be pooled."""
+    return {((cluster, rec["query_id"]) if cluster is not None else rec["query_id"], rec["world_variant"]):
+            float(bool(rec["success"])) for rec in records}
+
+
+def gain_table(base: Mapping[tuple[Any, str], float], others: Sequence[tuple[str, str, Mapping[tuple[Any, str], float]]],
+               p: MetricParams, base_name: str, g: np.random.Generator) -> dict[str, Any]:
+    """Gain of each of ``others`` (name, label, successes) over ``base`` per world, and the
+    routine-minus-random contrast. Every resample draws the same queries for both methods, so
+    the interval is that of the difference, not of two independent SRs. Resampling unit: the
+    query (its three paired episodes move together)."""
+    queries = sorted({q for q, _ in base})
     n_boot = int(p.bootstrap_resamples) if len(queries) > 1 else 0
-    weights = metrics.cluster_weights(len(queries), n_boot, seeding.rng(root_seed, "bootstrap", seed_key)) \
-        if n_boot else np.zeros((0, len(queries)))
+    weights = metrics.cluster_weights(len(queries), n_boot, g) if n_boot else np.zeros((0, len(queries)))
     alpha = (1.0 - p.bootstrap_confidence) / 2.0
     rows = []
-    for run in runs:
-        if run is base or not run.method.ranked:
-            continue
-        m = success(run)
+    for name, label, m in others:
         diff = np.zeros((len(queries), len(VARIANTS)))
         count = np.zeros_like(diff)
         for i, q in enumerate(queries):
             for j, v in enumerate(VARIANTS):
-                if (q, v) in b and (q, v) in m:
-                    diff[i, j], count[i, j] = m[q, v] - b[q, v], 1.0
+                if (q, v) in base and (q, v) in m:
+                    diff[i, j], count[i, j] = m[q, v] - base[q, v], 1.0
         with np.errstate(invalid="ignore", divide="ignore"):
             point = 100.0 * diff.sum(axis=0) / count.sum(axis=0)
             boot = 100.0 * (weights @ diff) / (weights @ count)
-        row = {"method": run.method.name, "label": run.method.label}
+        row = {"method": name, "label": label}
         for j, v in enumerate(VARIANTS):
             row[v] = {"value": None if not np.isfinite(point[j]) else float(point[j]),
                       "ci": metrics.percentile_ci(boot[:, j], alpha)}
@@ -637,7 +664,7 @@ def paired_gains(runs: Sequence[MethodRun], p: MetricParams, *, seed_key: str, r
         row["routine_minus_random"] = {"value": None if not np.isfinite(contrast) else float(contrast),
                                        "ci": metrics.percentile_ci(boot[:, 1] - boot[:, 2], alpha)}
         rows.append(row)
-    return {"rows": rows, "gain_reference": base.method.name, "queries": len(queries),
+    return {"rows": rows, "gain_reference": base_name, "queries": len(queries),
             "confidence": p.bootstrap_confidence, "resamples": n_boot}
 
 
@@ -742,6 +769,7 @@ def validate(build_dir: str | Path, out_dir: str | Path, *, split: str = "test",
             echo(f"  {m.name} on {len(rows)} episodes ...")
             run = run_method(m, eps, rows, worlds, p=p, task=task, log_dir=out / "runs" / split,
                              time_limit_s=time_limit_s)
+            require_agent_ran(run, out / "runs" / split / m.name / "episodes.jsonl")
             runs.append(run)
             summaries.append(summarize_run(run, eps, rows, p, split))
         report["sample"] = {"per_protocol": limit, "episodes": len(rows),

@@ -6,6 +6,7 @@ import json
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 from click.testing import CliRunner
 
@@ -98,6 +99,47 @@ def test_paired_gains_by_hand():
         "solved": 1, "episodes": 1, "families": ["N1"], "splits": ["test"], "passed": True, "seconds": 0.0,
         "failures": [], "sampled_per_protocol": None}, "tables": {"paired_gains": t}})
     assert "| reference | +0.0 [" in md and "routine - random" in md
+
+
+def test_gain_table_pools_households_by_cluster():
+    """Two households reuse the same query ids: keyed by household, their queries stay apart
+    (80 pooled queries, not 40), and the pooled gain is the mean of the two households'."""
+    p = MetricParams.from_manifest()
+    h0 = (_run("planner_last_seen", lambda q, v: v == "static" or q % 2 == 0),
+          _run("reference", lambda q, v: v != "random" or q % 4 != 1))
+    h1 = (_run("planner_last_seen", lambda q, v: True), _run("reference", lambda q, v: v != "routine" or q % 2 == 0))
+    base, ref = {}, {}
+    for k, (b, r) in enumerate((h0, h1)):
+        base.update(solvability.successes(b.records.values(), cluster=k))
+        ref.update(solvability.successes(r.records.values(), cluster=k))
+    assert len(base) == 2 * 40 * len(solvability.VARIANTS)
+    t = solvability.gain_table(base, [("reference", "Reference", ref)], p, "planner_last_seen", np.random.default_rng(0))
+    row = t["rows"][0]
+    assert t["queries"] == 80 and t["gain_reference"] == "planner_last_seen"
+    assert row["routine"]["value"] == pytest.approx((50.0 - 50.0) / 2)
+    assert row["random"]["value"] == pytest.approx((25.0 + 0.0) / 2)
+    assert row["routine_minus_random"]["value"] == pytest.approx(-12.5)
+    lo, hi = row["routine_minus_random"]["ci"]
+    assert lo < -12.5 < hi
+
+
+def test_agents_get_absolute_model_paths(tmp_path, monkeypatch):
+    """validate-solvability --out results/solv: the agents run in their own working folder,
+    so a relative model path would not be found there (every episode then failed)."""
+    monkeypatch.chdir(tmp_path)
+    models = {"last_seen": Path("results/models/last_seen.json"), "reference": Path("results/models/reference.json")}
+    for m in solvability.build_methods(models, include=["planner_last_seen", "reference"]):
+        paths = [a for a in m.argv if a.endswith(".json")]
+        assert paths and all(Path(a).is_absolute() and a.startswith(str(tmp_path)) for a in paths)
+
+
+def test_crashed_agent_refuses_the_report(tmp_path):
+    run = _run("reference", lambda q, v: False)
+    solvability.require_agent_ran(run, tmp_path / "episodes.jsonl")
+    first = next(iter(run.records))
+    run.records[first]["failure"] = "agent_exited: return code 1; stderr: belief model file not found"
+    with pytest.raises(solvability.EvaluationError, match=r"reference agent crashed.*1 of 120 episodes.*not found"):
+        solvability.require_agent_ran(run, tmp_path / "episodes.jsonl")
 
 
 def test_evidence_update_table_reads_after_update_beliefs():
