@@ -1,0 +1,123 @@
+"""Benchmark: paired-world gains pooled over several households of one house (issue 9).
+
+One house's test split holds about 160 queries, so a difference of a few SR points between
+the routine and the random world is inside the noise of a single build. This script draws N
+households of the same scene: the development seed, then N - 1 root seeds derived from it.
+It builds each one, runs Last Seen (shared planner) and the reference agent on every test
+episode, and prints the gain table of each household and of all of them pooled. The pooled
+bootstrap resamples (household, query) pairs.
+
+    .venv/bin/python benchmarks/paired_worlds.py --out DIR [--scene ID] [--households 4]
+        [--cache DIR] [--methods planner_last_seen,reference]
+
+DIR/h<k>/ holds household k's build, its seed file and its validation report. The
+validation logs name true states, so DIR is private. DIR/paired_worlds.json holds the tables.
+Rerunning reuses every household whose validation report exists. One household of the
+default house takes about 7 minutes on 2 cores.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from evoworld_build import catalog, config, evaluator, parquet_io, seeding, solvability  # noqa: E402
+from evoworld_build.cli_build import MIN_ROOT_SEED  # noqa: E402
+from evoworld_build.metrics import MetricParams  # noqa: E402
+
+DEFAULT_METHODS = ("planner_last_seen", "reference")
+
+
+def household_seed(k: int) -> int:
+    """Household 0 is the development build; the others get root seeds derived from it."""
+    dev = evaluator.dev_root_seed()
+    if k == 0:
+        return dev
+    return MIN_ROOT_SEED + seeding.derive_int(dev, "benchmark-household", k, bits=31) % (2**31 - MIN_ROOT_SEED)
+
+
+def build_household(scene: str, k: int, home: Path, cache: Path) -> tuple[Path, int]:
+    """Build household k into ``home`` (stages cached); returns the scene folder and seed."""
+    from evoworld_build import cli
+
+    seed = household_seed(k)
+    args = ["build-scene", scene, "--out", str(home / "build"), "--cache", str(cache), "--no-solvability"]
+    if k:
+        seed_file = home / "root_seed.txt"
+        parquet_io.atomic_write_text(seed_file, f"{seed}\n")
+        args += ["--seed-file", str(seed_file)]
+    cli.main(args, standalone_mode=False)
+    return home / "build" / scene, seed
+
+
+def validate_household(scene_dir: Path, seed: int, out: Path, methods: list[str]) -> None:
+    solvability.validate(scene_dir, out, split="test", limit=None, root_seed=seed, oracle_splits=["test"],
+                         methods=methods, predictions=False, echo=print)
+
+
+def method_records(out: Path, method: str) -> list[dict]:
+    path = out / "runs" / "test" / method / "episodes.jsonl"
+    if not path.is_file():
+        sys.exit(f"{path}: missing; the validation of this household did not run {method}. Delete {out} and rerun")
+    with path.open(encoding="utf-8") as f:
+        return [json.loads(line) for line in f if line.strip()]
+
+
+def gains(per_household: dict[int, Path], methods: list[str], p: MetricParams, key: str) -> dict:
+    """The gain table over the given households' validation folders, pooled."""
+    base, *rest = methods
+    pooled = {m: {} for m in methods}
+    for k, out in sorted(per_household.items()):
+        for m in methods:
+            pooled[m].update(solvability.successes(method_records(out, m), cluster=k))
+    others = [(m, m, pooled[m]) for m in rest]
+    return solvability.gain_table(pooled[base], others, p, base, seeding.rng(0, "bootstrap", key))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", type=Path, required=True)
+    ap.add_argument("--scene", default=catalog.default_scene_id())
+    ap.add_argument("--households", type=int, default=4)
+    ap.add_argument("--cache", type=Path, default=None)
+    ap.add_argument("--methods", default=",".join(DEFAULT_METHODS),
+                    help="comma-separated; the first is the gain reference")
+    a = ap.parse_args()
+    if a.households < 1:
+        sys.exit("--households must be at least 1")
+    methods = [m.strip() for m in a.methods.split(",") if m.strip()]
+    if len(methods) < 2:
+        sys.exit("--methods needs the gain reference and at least one method to compare with it")
+    cache = a.cache or config.cache_dir()
+    p = MetricParams.from_manifest()
+    folders: dict[int, Path] = {}
+    for k in range(a.households):
+        home = a.out / f"h{k}"
+        out = home / "validate"
+        if not (out / "solvability.json").is_file():
+            t0 = time.perf_counter()
+            scene_dir, seed = build_household(a.scene, k, home, cache)
+            validate_household(scene_dir, seed, out, methods)
+            print(f"household {k}: {time.perf_counter() - t0:.0f} s")
+        folders[k] = out
+    tables = {"scene": a.scene, "methods": methods, "households": {}}
+    for k, out in folders.items():
+        t = gains({k: out}, methods, p, f"HOUSEHOLD|{k}")
+        tables["households"][str(k)] = t
+        print(f"\nhousehold {k} ({'development seed' if k == 0 else 'derived seed'}): {t['queries']} queries")
+        print("\n".join(solvability.paired_gains_lines(t)))
+    pooled = gains(folders, methods, p, "POOLED")
+    tables["pooled"] = pooled
+    print(f"\npooled over {len(folders)} households: {pooled['queries']} (household, query) pairs")
+    print("\n".join(solvability.paired_gains_lines(pooled)))
+    parquet_io.atomic_write_json(a.out / "paired_worlds.json", tables)
+    print(f"\nwrote {a.out / 'paired_worlds.json'}")
+
+
+if __name__ == "__main__":
+    main()
