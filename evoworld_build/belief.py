@@ -59,6 +59,7 @@ from typing import Any
 import numpy as np
 
 from . import params as manifest_params
+from .config import scene_build_dirs
 from .errors import ConfigError, UsageError, describe
 
 UNKNOWN = "unknown"
@@ -772,19 +773,7 @@ def history_rounds(rows: Sequence[Mapping[str, Any]], window_s: float,
 
 def public_scene_dirs(build_dir: str | Path, scene_id: str | None = None) -> list[Path]:
     """Scene folders of a build (``OUT/<scene>`` holding ``public/``), optionally one scene."""
-    root = Path(build_dir)
-    if not root.is_dir():
-        msg = describe("build folder not found", file=root, fix="pass --build OUT (the build-scene --out folder)")
-        raise UsageError(msg)
-    found = [root] if (root / "public").is_dir() else sorted(p for p in root.iterdir() if (p / "public").is_dir())
-    if scene_id is not None:
-        found = [p for p in found if p.name == scene_id]
-    if not found:
-        msg = describe("no scene build with a public tree", file=root, record=scene_id,
-                       expected="OUT/<scene>/public/<split>/<family>/part-*.parquet", found="none",
-                       fix="run `evoworld build-scene` first, or check the scene id")
-        raise UsageError(msg)
-    return found
+    return scene_build_dirs(build_dir, "public", scene_id=scene_id)
 
 
 def _public_part_files(scene_dir: Path, split: str) -> tuple[list[Path], list[Path]]:

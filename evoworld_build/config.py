@@ -11,7 +11,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from .errors import SharedDataMissingError
+from .errors import SharedDataMissingError, UsageError, describe
 
 PACKAGE_DIR = Path(__file__).resolve().parent
 REPO_ROOT = PACKAGE_DIR.parent
@@ -56,3 +56,21 @@ def cache_dir() -> Path:
 def output_dir() -> Path:
     """Default build output folder."""
     return Path(os.environ.get("EVOWORLD_OUT", REPO_ROOT / "build"))
+
+
+def scene_build_dirs(build_dir: str | Path, tree: str, *, scene_id: str | None = None,
+                     fix: str = "run `evoworld build-scene` first, or check the scene id") -> list[Path]:
+    """Scene folders of a build that hold ``tree`` (``public`` or ``private``): the folder itself
+    when it is one scene (``OUT/<scene>``), else its children (``OUT``); optionally one scene."""
+    root = Path(build_dir)
+    if not root.is_dir():
+        raise UsageError(describe("build folder not found", file=root,
+                                  fix="pass --build OUT (the build-scene --out folder)"))
+    found = [root] if (root / tree).is_dir() else sorted(p for p in root.iterdir() if (p / tree).is_dir())
+    if scene_id is not None:
+        found = [p for p in found if p.name == scene_id]
+    if not found:
+        raise UsageError(describe(f"no scene build with a {tree} tree in this folder", file=root, record=scene_id,
+                                  expected=f"OUT/<scene>/{tree}/<split>/<family>/part-*.parquet", found="none",
+                                  fix=fix))
+    return found

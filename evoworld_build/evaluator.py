@@ -38,7 +38,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-from . import metrics, parquet_io, schemas
+from . import config, metrics, parquet_io, schemas
 from . import params as manifest_params
 from .agent_protocol import AgentFailure, AgentProcess, agent_argv
 from .env import HighLevelEnv, SceneWorld
@@ -60,19 +60,8 @@ NAV_STRATA = ("protocol", *P_STRATA)
 
 def scene_dirs(build_dir: str | Path) -> list[Path]:
     """Scene folders of a build: the folder itself, or its children, that hold ``private/``."""
-    root = Path(build_dir)
-    if not root.is_dir():
-        msg = describe("build folder not found", file=root, fix="pass --build OUT (the build-scene --out folder)")
-        raise UsageError(msg)
-    if (root / "private").is_dir():
-        return [root]
-    found = sorted(p for p in root.iterdir() if (p / "private").is_dir())
-    if not found:
-        msg = describe("no scene build with a private tree in this folder", file=root,
-                       expected="OUT/<scene>/private/<split>/<family>/part-*.parquet", found="none",
-                       fix="point --build at a build-scene output (the evaluator needs the private tree)")
-        raise UsageError(msg)
-    return found
+    return config.scene_build_dirs(build_dir, "private", fix="point --build at a build-scene output "
+                                                             "(the evaluator needs the private tree)")
 
 
 def _read_parts(folder: Path, schema: str) -> pa.Table | None:

@@ -51,7 +51,7 @@ from . import params as manifest_params
 from . import visibility
 from .errors import ConfigError, SchemaError, describe
 from .replay import SceneIndex, object_samples
-from .seeding import id_secret, opaque_id, rng
+from .seeding import id_secret, opaque_id, rng, rng_streams
 from .viewpoints import camera_for
 
 CARRIED = "carried"
@@ -152,27 +152,6 @@ def expected_detection(coverage: np.ndarray, range_m: np.ndarray, angle_cos: np.
     vis = np.asarray(coverage, dtype=np.float64) * p.public_visible_fraction_full
     return detection_probability(vis, range_m, angle_cos, recall, p)
 
-
-def view_streams(root_seed: int):
-    """``key -> rng(root_seed, key)`` for one-string keys, with the root's seed words computed
-    once (a patrol creates one generator per view, tens of thousands per world).
-
-    Equal to :func:`evoworld_build.seeding.rng` by construction (same entropy words:
-    :func:`~evoworld_build.seeding.key_to_words` of the root, then of the string key).
-    """
-    import hashlib
-    import struct
-
-    from .seeding import key_to_words
-
-    root = key_to_words(root_seed)
-    unpack = struct.Struct(">8I").unpack
-
-    def streams(key: str) -> np.random.Generator:
-        words = unpack(hashlib.sha256(key.encode("utf-8")).digest())
-        return np.random.Generator(np.random.PCG64(np.random.SeedSequence([*root, 1, *words])))
-
-    return streams
 
 
 # ---------------------------------------------------------------------------------------
@@ -571,7 +550,7 @@ class ObservationModel:
         u = np.empty((n_v, n_s))
         z = np.empty((n_v, n_s))
         gens, n_fa = [], []
-        streams = view_streams(root_seed)
+        streams = rng_streams(root_seed)
         for v, key in enumerate(view_keys):
             g = streams(f"observation|{stream_key}|{key}")
             u[v] = g.random(n_s)
@@ -900,7 +879,7 @@ class ResidentDetector:
         if not in_view and not fa_gate:
             return _NO_REPORTS
         n_r, n_l = len(res), len(self.labels)
-        g = view_streams(root_seed)(f"activity-observation|{stream_key}|{view_key}")
+        g = rng_streams(root_seed)(f"activity-observation|{stream_key}|{view_key}")
         u_det, z_conf = g.random(n_r), g.standard_normal(n_r)
         u_lab, k_lab = g.random(n_r), g.integers(0, max(n_l - 1, 1), n_r)
         rows: list[tuple[int, str, str, float, float]] = []

@@ -15,6 +15,7 @@ from __future__ import annotations
 import functools
 import hashlib
 import hmac
+from collections.abc import Callable
 
 import numpy as np
 
@@ -82,6 +83,20 @@ def rng(root_seed: int, *keys: Key) -> np.random.Generator:
     True
     """
     return np.random.Generator(np.random.PCG64(seed_sequence(root_seed, *keys)))
+
+
+def rng_streams(root_seed: int) -> Callable[..., np.random.Generator]:
+    """``keys -> rng(root_seed, *keys)`` with the root's seed words computed once: the patrol
+    and the episode views draw one generator per view, tens of thousands per world."""
+    root = key_to_words(root_seed)
+
+    def streams(*keys: Key) -> np.random.Generator:
+        entropy = list(root)
+        for key in keys:
+            entropy.extend(key_to_words(key))
+        return np.random.Generator(np.random.PCG64(np.random.SeedSequence(entropy)))
+
+    return streams
 
 
 def derive_int(root_seed: int, *keys: Key, bits: int = 63) -> int:

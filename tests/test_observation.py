@@ -224,11 +224,11 @@ def test_detect_many_equals_one_view_at_a_time(index, model):
             np.testing.assert_array_equal(getattr(one, field), getattr(d, field))
 
 
-def test_view_streams_equal_the_seed_tree():
+def test_rng_streams_equal_the_seed_tree():
     """The patrol's per-view generator shortcut is the seed tree's own generator."""
-    from evoworld_build.seeding import rng
+    from evoworld_build.seeding import rng, rng_streams
 
-    streams = ob.view_streams(123456789)
+    streams = rng_streams(123456789)
     for key in ("observation|hh|patrol|1234.5|vp_a", "activity-observation|hh_x|v7", ""):
         a, b = streams(key), rng(123456789, key)
         assert np.array_equal(a.random(7), b.random(7)) and a.poisson(3.0) == b.poisson(3.0)
