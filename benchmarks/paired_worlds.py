@@ -1,19 +1,19 @@
-"""Benchmark: paired-world gains pooled over several households of one house (issue 9).
+"""Benchmark: paired-world gains pooled over several households of one or more houses (issue 9).
 
 One house's test split holds about 160 queries, so a difference of a few SR points between
 the routine and the random world is inside the noise of a single build. This script draws N
-households of the same scene: the development seed, then N - 1 root seeds derived from it.
-It builds each one, runs Last Seen (shared planner) and the reference agent on every test
-episode, and prints the gain table of each household and of all of them pooled. The pooled
-bootstrap resamples (household, query) pairs.
+households of each scene: the development seed, then N - 1 root seeds derived from it. It
+builds each one, runs Last Seen (shared planner) and the reference agent on every test
+episode, and prints the gain table of each household, of each scene and of all of them
+pooled. The pooled bootstrap resamples (scene, household, query) triples.
 
-    .venv/bin/python benchmarks/paired_worlds.py --out DIR [--scene ID] [--households 4]
+    .venv/bin/python benchmarks/paired_worlds.py --out DIR [--scene ID ...] [--households 4]
         [--cache DIR] [--methods planner_last_seen,reference]
 
-DIR/h<k>/ holds household k's build, its seed file and its validation report. The
+DIR/<scene>/h<k>/ holds household k's build, its seed file and its validation report. The
 validation logs name true states, so DIR is private. DIR/paired_worlds.json holds the tables.
-Rerunning reuses every household whose validation report exists. One household of the
-default house takes about 7 minutes on 2 cores.
+Rerunning reuses every household whose validation report exists (delete it to re-measure
+after a code change). One household takes 4-8 minutes on 2 cores.
 """
 
 from __future__ import annotations
@@ -68,22 +68,28 @@ def method_records(out: Path, method: str) -> list[dict]:
         return [json.loads(line) for line in f if line.strip()]
 
 
-def gains(per_household: dict[int, Path], methods: list[str], p: MetricParams, key: str) -> dict:
-    """The gain table over the given households' validation folders, pooled."""
+def gains(folders: dict[tuple[str, int], Path], methods: list[str], p: MetricParams, key: str) -> dict:
+    """The gain table over the given (scene, household) validation folders, pooled."""
     base, *rest = methods
     pooled = {m: {} for m in methods}
-    for k, out in sorted(per_household.items()):
+    for cluster, out in sorted(folders.items()):
         for m in methods:
-            pooled[m].update(solvability.successes(method_records(out, m), cluster=k))
+            pooled[m].update(solvability.successes(method_records(out, m), cluster=cluster))
     others = [(m, m, pooled[m]) for m in rest]
     return solvability.gain_table(pooled[base], others, p, base, seeding.rng(0, "bootstrap", key))
+
+
+def show(title: str, table: dict) -> None:
+    print(f"\n{title}: {table['queries']} queries")
+    print("\n".join(solvability.paired_gains_lines(table)))
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, required=True)
-    ap.add_argument("--scene", default=catalog.default_scene_id())
-    ap.add_argument("--households", type=int, default=4)
+    ap.add_argument("--scene", action="append", default=None,
+                    help="scene id (repeatable; default: the default scene)")
+    ap.add_argument("--households", type=int, default=4, help="households per scene")
     ap.add_argument("--cache", type=Path, default=None)
     ap.add_argument("--methods", default=",".join(DEFAULT_METHODS),
                     help="comma-separated; the first is the gain reference")
@@ -93,28 +99,31 @@ def main() -> None:
     methods = [m.strip() for m in a.methods.split(",") if m.strip()]
     if len(methods) < 2:
         sys.exit("--methods needs the gain reference and at least one method to compare with it")
+    scenes = a.scene or [catalog.default_scene_id()]
     cache = a.cache or config.cache_dir()
     p = MetricParams.from_manifest()
-    folders: dict[int, Path] = {}
-    for k in range(a.households):
-        home = a.out / f"h{k}"
-        out = home / "validate"
-        if not (out / "solvability.json").is_file():
-            t0 = time.perf_counter()
-            scene_dir, seed = build_household(a.scene, k, home, cache)
-            validate_household(scene_dir, seed, out, methods)
-            print(f"household {k}: {time.perf_counter() - t0:.0f} s")
-        folders[k] = out
-    tables = {"scene": a.scene, "methods": methods, "households": {}}
-    for k, out in folders.items():
-        t = gains({k: out}, methods, p, f"HOUSEHOLD|{k}")
-        tables["households"][str(k)] = t
-        print(f"\nhousehold {k} ({'development seed' if k == 0 else 'derived seed'}): {t['queries']} queries")
-        print("\n".join(solvability.paired_gains_lines(t)))
-    pooled = gains(folders, methods, p, "POOLED")
-    tables["pooled"] = pooled
-    print(f"\npooled over {len(folders)} households: {pooled['queries']} (household, query) pairs")
-    print("\n".join(solvability.paired_gains_lines(pooled)))
+    folders: dict[tuple[str, int], Path] = {}
+    for scene in scenes:
+        for k in range(a.households):
+            home = a.out / scene / f"h{k}"
+            out = home / "validate"
+            if not (out / "solvability.json").is_file():
+                t0 = time.perf_counter()
+                scene_dir, seed = build_household(scene, k, home, cache)
+                validate_household(scene_dir, seed, out, methods)
+                print(f"{scene} household {k}: {time.perf_counter() - t0:.0f} s")
+            folders[scene, k] = out
+    tables: dict = {"scenes": scenes, "methods": methods, "households": {}, "per_scene": {}}
+    for (scene, k), out in folders.items():
+        t = gains({(scene, k): out}, methods, p, f"HOUSEHOLD|{scene}|{k}")
+        tables["households"][f"{scene}/h{k}"] = t
+        show(f"{scene} household {k} ({'development seed' if k == 0 else 'derived seed'})", t)
+    for scene in scenes:
+        t = gains({c: o for c, o in folders.items() if c[0] == scene}, methods, p, f"SCENE|{scene}")
+        tables["per_scene"][scene] = t
+        show(f"{scene}, {a.households} households pooled", t)
+    tables["pooled"] = gains(folders, methods, p, "POOLED")
+    show(f"pooled over {len(scenes)} scene(s) x {a.households} households", tables["pooled"])
     parquet_io.atomic_write_json(a.out / "paired_worlds.json", tables)
     print(f"\nwrote {a.out / 'paired_worlds.json'}")
 
