@@ -306,3 +306,23 @@ def test_stopped_run_reports_partial_progress_and_resumes(scene, tmp_path):
     assert res["completed"] == 5 and res["remaining"] == 0
     ids = [json.loads(x)["episode_id"] for x in (out / "episodes.jsonl").read_text().splitlines()]
     assert len(ids) == len(set(ids)) == 5
+
+
+def test_scene_folders_of_a_build(tmp_path):
+    """One finder for both trees: a scene folder itself, or the scene folders of OUT; a folder
+    without the tree is refused with a message naming it and the expected layout."""
+    from evoworld_build.belief import public_scene_dirs
+    from evoworld_build.errors import UsageError
+
+    for name in ("evo-a", "evo-b"):
+        (tmp_path / name / "private").mkdir(parents=True)
+    (tmp_path / "evo-a" / "public").mkdir()
+    assert evaluator.scene_dirs(tmp_path) == [tmp_path / "evo-a", tmp_path / "evo-b"]
+    assert evaluator.scene_dirs(tmp_path / "evo-b") == [tmp_path / "evo-b"]
+    assert public_scene_dirs(tmp_path) == [tmp_path / "evo-a"]
+    with pytest.raises(UsageError, match=r"evo-b.*no scene build with a public tree.*OUT/<scene>/public/"):
+        public_scene_dirs(tmp_path / "evo-b")
+    with pytest.raises(UsageError, match=r"record evo-c: no scene build with a public tree"):
+        public_scene_dirs(tmp_path, "evo-c")
+    with pytest.raises(UsageError, match="build folder not found"):
+        evaluator.scene_dirs(tmp_path / "missing")
