@@ -210,10 +210,13 @@ def test_gate_fails_when_an_episode_is_unsolvable(scene, seed, tmp_path):
         solvability.require_gate(report, tmp_path)
 
 
-def test_validate_end_to_end_with_baseline_agents(scene, tmp_path):
-    """Oracle gate on a sample, two baseline agents through the protocol, tables, the card."""
+def test_validate_end_to_end_with_baseline_agents(scene, tmp_path, monkeypatch):
+    """Oracle gate on a sample, two baseline agents through the protocol, tables, the card.
+    ``--out`` is relative, as in the README (``make build-scene`` passes ``--out build``): the
+    agents, which run in their own folder, must still find their models (no agent failures)."""
+    monkeypatch.chdir(tmp_path)
     out = tmp_path / "solv"
-    args = ["--build", str(scene), "--out", str(out), "--limit", "3", "--oracle-limit", "3",
+    args = ["--build", str(scene), "--out", "solv", "--limit", "3", "--oracle-limit", "3",
             "--oracle-split", "test", "--methods", "uniform,last_seen", "--no-reference"]
     res = CliRunner().invoke(validate_solvability, args, catch_exceptions=False)
     assert res.exit_code == 0, res.output
