@@ -39,6 +39,10 @@ through the shared planner, routine / random):
 - evo-house-006 (2 residents, 7 rooms): gap +12.5, gains +6.4 / +5.7;
 - evo-house-008 (1 resident, 8 rooms): gap +12, gains +7.7 / +1.5;
 - evo-house-017 (2 residents, 8 rooms): gap +4, gains +8.9 / +1.9.
+
+Each of these is one household, with intervals of about +-8 points. Pooled over households
+(``benchmarks/paired_worlds.py``): the default house, 4 households, +3.6 / +4.6; the two
+8-room houses, 3 households each, +5.3 / +2.3.
 """
 
 from __future__ import annotations
