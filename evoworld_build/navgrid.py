@@ -81,6 +81,7 @@ class NavGrid:
     _node_of: Any = field(default=None, repr=False, compare=False)
     _cells_of: Any = field(default=None, repr=False, compare=False)
     _field_cache: dict = field(default_factory=dict, repr=False, compare=False)
+    _sym: Any = field(default=None, repr=False, compare=False)
 
     # -- frames ----------------------------------------------------------------------------
 
@@ -252,6 +253,41 @@ class NavGrid:
             return out
         nodes = np.unique(self._nodes(rc[ok]))
         dist = dijkstra(self._graph, directed=False, indices=nodes, min_only=True)
+        cells = self._navigable_cells()
+        out[cells[:, 0], cells[:, 1]] = dist
+        return out
+
+    def offset_distance_field(self, rc: np.ndarray, offset_m: np.ndarray) -> np.ndarray:
+        """(ny, nx) min over sources of (its offset + grid geodesic from its cell ``rc``).
+
+        A virtual node joined to each source cell by an edge as long as its offset makes this
+        one Dijkstra run: the distance field of points that lie near, not on, the grid (an
+        inspection viewpoint snapped to the floor).
+        """
+        import scipy.sparse as sp
+        from scipy.sparse.csgraph import dijkstra
+
+        out = np.full(self.shape, np.inf)
+        if not len(rc):
+            return out
+        nodes = self._nodes(rc)
+        best: dict[int, float] = {}
+        for n, d in zip(nodes.tolist(), np.asarray(offset_m, dtype=float).tolist(), strict=True):
+            best[n] = min(d, best.get(n, np.inf))
+        if self._sym is None:
+            # The graph keeps half of each undirected edge (dijkstra(directed=False)
+            # symmetrises per call); both halves once, plus an empty row and column for the
+            # virtual node, so each run here is a directed one on a graph built once.
+            sym = (self._graph + self._graph.T).tocsr()
+            sym.sort_indices()
+            self._sym = (sym.data, sym.indices, np.append(sym.indptr, sym.indptr[-1]), self._graph.shape[0])
+        data, indices, indptr, n = self._sym
+        keys = sorted(best)
+        # The virtual node's row (the last) holds one edge per source cell.
+        graph = sp.csr_matrix((np.concatenate([data, [best[k] for k in keys]]),
+                               np.concatenate([indices, np.array(keys, dtype=indices.dtype)]),
+                               np.concatenate([indptr[:-1], [indptr[-1] + len(keys)]])), shape=(n + 1, n + 1))
+        dist = dijkstra(graph, directed=True, indices=n)[:n]
         cells = self._navigable_cells()
         out[cells[:, 0], cells[:, 1]] = dist
         return out

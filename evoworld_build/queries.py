@@ -258,7 +258,6 @@ class DistanceFields:
         self._oracle: dict[int, np.ndarray] = {}  # slot -> to_viewpoints field of its goal viewpoints
         self._slot_offset: dict[int, float] = {}
         self._cells: dict[bytes, Cells] = {}
-        self._sym_graph = None
 
     def cells(self, xy: np.ndarray | Cells) -> Cells:
         """The :class:`Cells` of (m, 2) points (or (2,) one point); computed once for recent points."""
@@ -396,41 +395,9 @@ class DistanceFields:
         return out
 
     def _offset_field(self, vxy: np.ndarray) -> np.ndarray:
-        """(ny, nx) min over viewpoints of (offset to its snapped cell + grid geodesic from that cell).
-
-        A virtual node joined to each viewpoint's cell by an edge as long as that offset
-        makes this one Dijkstra run on the navigation graph.
-        """
-        import scipy.sparse as sp
-        from scipy.sparse.csgraph import dijkstra
-
-        nav = self.index.nav
-        out = np.full(nav.shape, np.inf)
+        """(ny, nx) min over viewpoints of (offset to its snapped cell + grid geodesic from that cell)."""
         c = self.cells(vxy)
-        if not c.snap_ok.any():
-            return out
-        nodes = nav._nodes(c.snap_rc[c.snap_ok])  # builds the navgrid's graph on first use
-        best: dict[int, float] = {}
-        for n, d in zip(nodes.tolist(), c.snap_off[c.snap_ok].tolist(), strict=True):
-            best[n] = min(d, best.get(n, np.inf))
-        if self._sym_graph is None:
-            # The navgrid keeps half of each undirected edge (dijkstra(directed=False)
-            # symmetrises per call); both halves once, plus an empty row and column for the
-            # virtual node, so each run here is a directed one on a graph built once.
-            g = nav._graph
-            sym = (g + g.T).tocsr()
-            sym.sort_indices()
-            self._sym_graph = (sym.data, sym.indices, np.append(sym.indptr, sym.indptr[-1]), g.shape[0])
-        data, indices, indptr, n = self._sym_graph
-        keys = sorted(best)
-        # The virtual node's row (the last) holds one edge per viewpoint cell.
-        graph = sp.csr_matrix((np.concatenate([data, [best[k] for k in keys]]),
-                               np.concatenate([indices, np.array(keys, dtype=indices.dtype)]),
-                               np.concatenate([indptr[:-1], [indptr[-1] + len(keys)]])), shape=(n + 1, n + 1))
-        dist = dijkstra(graph, directed=True, indices=n)[:n]
-        cells = nav._navigable_cells()
-        out[cells[:, 0], cells[:, 1]] = dist
-        return out
+        return self.index.nav.offset_distance_field(c.snap_rc[c.snap_ok], c.snap_off[c.snap_ok])
 
     def oracle(self, slot: int, xy: np.ndarray | Cells) -> np.ndarray:
         """(m,) oracle path metres: geodesic from each point to the slot's nearest success viewpoint."""
