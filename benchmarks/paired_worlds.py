@@ -68,13 +68,13 @@ def method_records(out: Path, method: str) -> list[dict]:
         return [json.loads(line) for line in f if line.strip()]
 
 
-def gains(folders: dict[tuple[str, int], Path], methods: list[str], p: MetricParams, key: str) -> dict:
-    """The gain table over the given (scene, household) validation folders, pooled."""
+def gains(succ: dict[tuple[str, int], dict[str, dict]], methods: list[str], p: MetricParams, key: str) -> dict:
+    """The gain table over the given (scene, household) successes per method, pooled."""
     base, *rest = methods
     pooled = {m: {} for m in methods}
-    for cluster, out in sorted(folders.items()):
+    for cluster in sorted(succ):
         for m in methods:
-            pooled[m].update(solvability.successes(method_records(out, m), cluster=cluster))
+            pooled[m].update(succ[cluster][m])
     others = [(m, m, pooled[m]) for m in rest]
     return solvability.gain_table(pooled[base], others, p, base, seeding.rng(0, "bootstrap", key))
 
@@ -102,7 +102,7 @@ def main() -> None:
     scenes = a.scene or [catalog.default_scene_id()]
     cache = a.cache or config.cache_dir()
     p = MetricParams.from_manifest()
-    folders: dict[tuple[str, int], Path] = {}
+    succ: dict[tuple[str, int], dict[str, dict]] = {}
     for scene in scenes:
         for k in range(a.households):
             home = a.out / scene / f"h{k}"
@@ -112,17 +112,17 @@ def main() -> None:
                 scene_dir, seed = build_household(scene, k, home, cache)
                 validate_household(scene_dir, seed, out, methods)
                 print(f"{scene} household {k}: {time.perf_counter() - t0:.0f} s")
-            folders[scene, k] = out
+            succ[scene, k] = {m: solvability.successes(method_records(out, m), cluster=(scene, k)) for m in methods}
     tables: dict = {"scenes": scenes, "methods": methods, "households": {}, "per_scene": {}}
-    for (scene, k), out in folders.items():
-        t = gains({(scene, k): out}, methods, p, f"HOUSEHOLD|{scene}|{k}")
+    for (scene, k), one in succ.items():
+        t = gains({(scene, k): one}, methods, p, f"HOUSEHOLD|{scene}|{k}")
         tables["households"][f"{scene}/h{k}"] = t
         show(f"{scene} household {k} ({'development seed' if k == 0 else 'derived seed'})", t)
     for scene in scenes:
-        t = gains({c: o for c, o in folders.items() if c[0] == scene}, methods, p, f"SCENE|{scene}")
+        t = gains({c: v for c, v in succ.items() if c[0] == scene}, methods, p, f"SCENE|{scene}")
         tables["per_scene"][scene] = t
         show(f"{scene}, {a.households} households pooled", t)
-    tables["pooled"] = gains(folders, methods, p, "POOLED")
+    tables["pooled"] = gains(succ, methods, p, "POOLED")
     show(f"pooled over {len(scenes)} scene(s) x {a.households} households", tables["pooled"])
     parquet_io.atomic_write_json(a.out / "paired_worlds.json", tables)
     print(f"\nwrote {a.out / 'paired_worlds.json'}")

@@ -153,7 +153,6 @@ def expected_detection(coverage: np.ndarray, range_m: np.ndarray, angle_cos: np.
     return detection_probability(vis, range_m, angle_cos, recall, p)
 
 
-
 # ---------------------------------------------------------------------------------------
 # Objects and world state
 # ---------------------------------------------------------------------------------------
@@ -879,7 +878,7 @@ class ResidentDetector:
         if not in_view and not fa_gate:
             return _NO_REPORTS
         n_r, n_l = len(res), len(self.labels)
-        g = rng_streams(root_seed)(f"activity-observation|{stream_key}|{view_key}")
+        g = rng(root_seed, f"activity-observation|{stream_key}|{view_key}")
         u_det, z_conf = g.random(n_r), g.standard_normal(n_r)
         u_lab, k_lab = g.random(n_r), g.integers(0, max(n_l - 1, 1), n_r)
         rows: list[tuple[int, str, str, float, float]] = []

@@ -329,8 +329,8 @@ AGENT_BROKE = ("agent_exited", "protocol_error")
 def require_agent_ran(run: MethodRun, log: Path) -> None:
     """Refuse a report in which one of the project's own agents crashed: its SR would read as
     a search result (every episode a failure) when it is a bug or a broken setup."""
-    broke = [(e, str(r.get("failure"))) for e, r in run.records.items()
-             if str(r.get("failure") or "").startswith(AGENT_BROKE)]
+    failures = ((e, str(r.get("failure") or "")) for e, r in run.records.items())
+    broke = [(e, f) for e, f in failures if f.startswith(AGENT_BROKE)]
     if broke:
         msg = describe(f"the {run.method.name} agent crashed instead of searching", file=log,
                        record=broke[0][0], expected="episodes that end in STOP, NOT_FOUND or a budget",
