@@ -25,6 +25,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import shutil
 import sys
 import tempfile
 import time
@@ -520,7 +521,8 @@ def evaluate_agent(build_dir: str | Path, split: str, agent_command: str | Seque
     todo = eps.public[:limit] if limit is not None else eps.public
     done_ids = _completed(out / "episodes.jsonl")
     worlds: dict[Path, SceneWorld] = {}
-    work = Path(agent_workdir) if agent_workdir is not None else Path(tempfile.mkdtemp(prefix="evoworld-agent-"))
+    owned = agent_workdir is None  # our temporary folder: removed at the end, its stderr kept
+    work = Path(tempfile.mkdtemp(prefix="evoworld-agent-")) if owned else Path(agent_workdir)
     agent = AgentProcess(argv, work, max_line_bytes=p.max_line_bytes)
     limit_s = p.agent_time_limit_s if time_limit_s is None else float(time_limit_s)
     _write_progress(out, len(todo), done_ids, split, status="running")
@@ -557,14 +559,27 @@ def evaluate_agent(build_dir: str | Path, split: str, agent_command: str | Seque
     except BaseException:
         # Stopped (Ctrl-C, SIGTERM via KeyboardInterrupt, an evaluator error): still report
         # what was completed and how many remain, then re-raise.
-        agent.stop()
+        _finish_agent(agent, out, owned)
         _write_progress(out, len(todo), done_ids, split, status="partial")
         summarize_run(build_dir, split, out, families=families, limit=limit, params=p)
         raise
-    agent.stop()
+    _finish_agent(agent, out, owned)
     status = "complete" if all(r["episode_id"] in done_ids for r in todo) else "partial"
     _write_progress(out, len(todo), done_ids, split, status=status)
     return summarize_run(build_dir, split, out, families=families, limit=limit, params=p)
+
+
+def _finish_agent(agent: AgentProcess, out: Path, owned: bool) -> None:
+    """Stop the agent; when its folder is our temporary one, append its stderr to the run's
+    ``agent_stderr.log`` and remove the folder (runs must not pile up folders in /tmp)."""
+    agent.stop()
+    if not owned:
+        return
+    err = agent.workdir / "stderr.log"
+    if err.is_file() and err.stat().st_size:
+        with open(out / "agent_stderr.log", "ab") as dst, open(err, "rb") as src:
+            shutil.copyfileobj(src, dst)
+    shutil.rmtree(agent.workdir, ignore_errors=True)
 
 
 def _check_success_rule(pub: Mapping[str, Any], p: MetricParams) -> None:

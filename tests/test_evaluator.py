@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import sys
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -221,6 +222,17 @@ def test_failing_agents_fail_their_episodes_and_the_run_goes_on(scene, tmp_path,
     assert res["overall"]["Agent failure rate"]["value"] == 1.0
     logged = [json.loads(x) for x in (tmp_path / "run" / "episodes.jsonl").read_text().splitlines()]
     assert all(r["failure"].startswith(reason) for r in logged), [r["failure"] for r in logged]
+
+
+def test_default_agent_folder_is_removed_and_its_stderr_kept(scene, tmp_path, monkeypatch):
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path / "tmp"))
+    (tmp_path / "tmp").mkdir()
+    prog = tmp_path / "agent.py"
+    prog.write_text("import sys; sys.stderr.write('agent says goodbye\\n'); sys.exit(3)\n")
+    evaluator.evaluate_agent(scene, "test", [sys.executable, str(prog)], out_dir=tmp_path / "run", limit=2,
+                             time_limit_s=1.0)
+    assert list((tmp_path / "tmp").iterdir()) == []  # no evoworld-agent-* folder left behind
+    assert (tmp_path / "run" / "agent_stderr.log").read_text().count("agent says goodbye") == 2
 
 
 def test_interrupted_run_reports_what_it_completed(scene, tmp_path, monkeypatch):
