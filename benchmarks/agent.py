@@ -17,6 +17,8 @@ build's public shards. Goal (issue 9): the default house's N1-N4 episodes in min
 from __future__ import annotations
 
 import argparse
+import atexit
+import shutil
 import sys
 import tempfile
 import time
@@ -36,7 +38,9 @@ def quick_build() -> Path:
 
     from evoworld_build import cli
 
-    out = Path(tempfile.mkdtemp(prefix="evoworld-bench-agent-")) / "out"
+    base = Path(tempfile.mkdtemp(prefix="evoworld-bench-agent-"))
+    atexit.register(shutil.rmtree, base, ignore_errors=True)
+    out = base / "out"
     scene = catalog.default_scene_id()
     args = ["build-scene", scene, "--out", str(out), "--cache", str(config.cache_dir()), "--queries-per-day", "2", "--no-solvability"]
     res = CliRunner().invoke(cli.main, args)

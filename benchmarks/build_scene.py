@@ -15,7 +15,9 @@ just before it (the first row: hashing the external inputs for the cache keys).
 from __future__ import annotations
 
 import argparse
+import atexit
 import resource
+import shutil
 import tempfile
 import time
 from pathlib import Path
@@ -49,7 +51,10 @@ def main() -> None:
     ap.add_argument("--cache", type=Path, default=None)
     ap.add_argument("--seed", type=int, default=10_000_002, help="root seed of the measured run")
     args = ap.parse_args()
-    cache = args.cache or Path(tempfile.mkdtemp(prefix="evoworld-bench-"))
+    cache = args.cache
+    if cache is None:
+        cache = Path(tempfile.mkdtemp(prefix="evoworld-bench-"))
+        atexit.register(shutil.rmtree, cache, ignore_errors=True)
     scene = catalog.default_scene_id()
     overrides = {"queries_per_scene_day": args.queries_per_day} if args.queries_per_day else None
     cfg = pipeline.build_config(scene, external=False, task_overrides=overrides)

@@ -14,7 +14,9 @@ protocol (end-to-end steps/s). Without ``--build`` a quick build is made in a te
 from __future__ import annotations
 
 import argparse
+import atexit
 import importlib.util
+import shutil
 import sys
 import tempfile
 import time
@@ -138,6 +140,7 @@ def main() -> None:
         from evoworld_build import catalog, cli
 
         base = Path(tempfile.mkdtemp(prefix="evoworld-bench-"))
+        atexit.register(shutil.rmtree, base, ignore_errors=True)
         scene = catalog.default_scene_id()
         r = CliRunner().invoke(cli.main, ["build-scene", scene, "--out", str(base / "out"), "--cache",
                                           str(base / "cache"), "--queries-per-day", "2", "--no-solvability"])

@@ -17,7 +17,9 @@ Goal (issue 3): prepare <= 30 s on 2 cores, achieved rays/s >= 50 % of raw cast_
 from __future__ import annotations
 
 import argparse
+import atexit
 import os
+import shutil
 import tempfile
 import time
 from pathlib import Path
@@ -35,6 +37,7 @@ def main() -> None:
 
     sid = args.scene or catalog.default_scene_id()
     work = Path(tempfile.mkdtemp(prefix="evoworld-bench-"))
+    atexit.register(shutil.rmtree, work, ignore_errors=True)
     t0 = time.perf_counter()
     scene = catalog.load(sid, work)
     t_load = time.perf_counter() - t0

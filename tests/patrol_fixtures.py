@@ -8,7 +8,9 @@ tested before (and independently of) the household generator.
 
 from __future__ import annotations
 
+import atexit
 import functools
+import shutil
 import tempfile
 
 import numpy as np
@@ -23,6 +25,7 @@ CATEGORIES = ("mug", "book", "remote", "plate", "bottle", "keys", "laptop", "tow
 @functools.cache
 def small_house_index() -> replay.SceneIndex:
     folder = tempfile.mkdtemp(prefix="evoworld-patrol-tests-")
+    atexit.register(shutil.rmtree, folder, ignore_errors=True)
     return replay.prepare(catalog.load(SMALL_HOUSE, folder))
 
 
