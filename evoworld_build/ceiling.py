@@ -19,13 +19,26 @@ it is scored against the episode's true state:
   frequent next placed state after ``s_last`` in the world's events: what knowing the
   sequence, but not the time, names.
 
-Two numbers summarise a build:
+The clock table is fitted in-sample, so in a random world it also scores by remembering that
+world's own days. The held-out section (:func:`held_out_changes`) does not: it fits on the
+train days and asks, at test-day grid times when the object is not where it was last seen,
+where it went, with and without the hour of the query. That is the question a belief answers
+on a changed target, and the one the paired-world pattern needs the routine world to answer
+better than the random world.
+
+Summary numbers of a build:
 
 - ``gain = clock_table - last_seen`` per world: what calendar knowledge adds to a Top-1 guess.
 - ``sequence_gap``: routine minus random ``next_state`` on changed episodes. When the target has
   moved, this is how much better the routine world's sequence names where it went. N2-N4
   allow several inspections, so a belief's navigation gain also depends on how it ranks
   the alternatives, not only on its Top-1 guess.
+- ``held_out_gap``: routine minus random held-out ``with_time`` Top-1. On the default house's
+  dev seed it is +4.1 (45.1 vs 41.0). Per regime, routine objects score 58.6 vs 60.2, and
+  the clock adds 2 points over (object, last state) in the routine world. So the routine
+  chains' destinations are no easier to name from the history than their permuted copies.
+  A routine object has few places, and the random control keeps each object's multiset of
+  destinations.
 
 Neither number predicts navigation SR on its own. The house matters too: in a small house
 the shared planner reaches most candidates within the budget whatever the belief. Measured
@@ -49,8 +62,9 @@ from __future__ import annotations
 
 import bisect
 import itertools
+import json
 from collections import Counter, defaultdict
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -125,14 +139,14 @@ def last_sighting(sight: tuple[np.ndarray, np.ndarray] | None, t: float) -> tupl
     return None if i < 0 else (float(sight[0][i]), str(sight[1][i]))
 
 
-def clock_table(tl: Mapping[str, Timeline], sight: Mapping[str, tuple[np.ndarray, np.ndarray]], days: int,
-                p: CeilingParams) -> dict[tuple, Counter]:
-    """(object, s_last, hour bin of the sighting, hour bin of t) -> counts of the true state at t."""
+def grid_cells(tl: Mapping[str, Timeline], sight: Mapping[str, tuple[np.ndarray, np.ndarray]],
+               days: range, p: CeilingParams) -> Iterator[tuple[str, str, int, int, str]]:
+    """(object, s_last, hour bin of the sighting, hour bin of t, true placed state at t) for
+    every grid time t of ``days`` after the object's first sighting (carried times skipped)."""
     lo, hi = p.grid_hours
     day_grid = np.arange(lo * 3600.0, hi * 3600.0, p.grid_s)
-    grid = np.concatenate([d * DAY_S + day_grid for d in range(days)])
+    grid = np.concatenate([d * DAY_S + day_grid for d in days]) if len(days) else np.zeros(0)
     grid_bin = p.hour_bins(grid)
-    table: dict[tuple, Counter] = defaultdict(Counter)
     for o, (st, ss) in sight.items():
         if o not in tl:
             continue
@@ -143,8 +157,46 @@ def clock_table(tl: Mapping[str, Timeline], sight: Mapping[str, tuple[np.ndarray
         last_bin = p.hour_bins(st[i])
         for s_last, hs, hq, y in zip(ss[i].astype(str), last_bin, grid_bin[keep], truth, strict=True):
             if y != CARRIED:
-                table[(o, s_last, int(hs), int(hq))][y] += 1
+                yield o, s_last, int(hs), int(hq), str(y)
+
+
+def clock_table(tl: Mapping[str, Timeline], sight: Mapping[str, tuple[np.ndarray, np.ndarray]], days: int,
+                p: CeilingParams) -> dict[tuple, Counter]:
+    """(object, s_last, hour bin of the sighting, hour bin of t) -> counts of the true state at t."""
+    table: dict[tuple, Counter] = defaultdict(Counter)
+    for o, s_last, hs, hq, y in grid_cells(tl, sight, range(days), p):
+        table[(o, s_last, hs, hq)][y] += 1
     return table
+
+
+def held_out_changes(tl: Mapping[str, Timeline], sight: Mapping[str, tuple[np.ndarray, np.ndarray]],
+                     mobility: Mapping[str, str], train: range, test: range, p: CeilingParams) -> dict[str, Counter]:
+    """Where did it go? Top-1 hits on held-out days, at grid times when the object is not where
+    it was last seen, per stratum ('all' and each mobility regime).
+
+    Two tables are counted on the ``train`` days only, over the same changed grid times:
+    ``with_time`` keys (object, s_last, hour bin of t), backing off to ``without_time``'s
+    (object, s_last). Unlike the in-sample clock table, a random world cannot score by
+    remembering its own days here: the difference ``with_time - without_time`` is what the
+    clock teaches about a change, and the routine world should show more of it than the random.
+    """
+    timed: dict[tuple, Counter] = defaultdict(Counter)
+    untimed: dict[tuple, Counter] = defaultdict(Counter)
+    for o, s_last, _, hq, y in grid_cells(tl, sight, train, p):
+        if y != s_last:
+            timed[(o, s_last, hq)][y] += 1
+            untimed[(o, s_last)][y] += 1
+    out: dict[str, Counter] = defaultdict(Counter)
+    for o, s_last, _, hq, y in grid_cells(tl, sight, test, p):
+        if y == s_last:
+            continue
+        plain = _mode(untimed.get((o, s_last)))
+        clock = _mode(timed.get((o, s_last, hq))) or plain
+        for stratum in ("all", mobility.get(o, "unknown")):
+            out[stratum]["n"] += 1
+            out[stratum]["with_time"] += clock == y
+            out[stratum]["without_time"] += plain == y
+    return out
 
 
 def next_states(tl: Mapping[str, Timeline]) -> dict[tuple[str, str], Counter]:
@@ -212,23 +264,45 @@ def ceiling(build_dir: str | Path, params: CeilingParams | None = None) -> dict[
     """The ceiling report of every scene of a build, pooled: per world, hits per stratum and predictor."""
     p = params or CeilingParams.from_manifest()
     days = int(manifest_params.value("build/default", "days"))
+    d = manifest_params.values("household/definitions")
+    train = range(int(d["train_days"][0]), min(days, int(d["train_days"][1]) + 1))
+    test = range(int(d["test_days"][0]), min(days, int(d["test_days"][1]) + 1))
     pooled: dict[str, dict[str, Counter]] = {v: defaultdict(Counter) for v in VARIANTS}
+    held: dict[str, dict[str, Counter]] = {v: defaultdict(Counter) for v in ("routine", "random")}
     scenes = []
     for sd in evaluator.scene_dirs(build_dir):
         scenes.append(sd.name)
         by_world = _episodes_by_world(sd)
+        mobility = _mobility(sd / "stages" / "worlds" / "household_profile.json")
         for v in VARIANTS:
             events = _stage_table(sd / "stages" / "worlds" / "worlds" / f"{v}.parquet", "world_event")
             obs = _stage_table(sd / "stages" / "patrol" / "public" / f"{v}.parquet", "observation")
-            for stratum, c in score_world(by_world.get(v, []), timelines(events), sightings(obs), days, p).items():
+            tl, sight = timelines(events), sightings(obs)
+            for stratum, c in score_world(by_world.get(v, []), tl, sight, days, p).items():
                 pooled[v][stratum].update(c)
+            if v in held:
+                for stratum, c in held_out_changes(tl, sight, mobility, train, test, p).items():
+                    held[v][stratum].update(c)
     worlds = {v: {s: _rates(c) for s, c in sorted(strata.items())} for v, strata in pooled.items()}
     gains = {v: _gain(w.get("all")) for v, w in worlds.items()}
     seq = [worlds[v].get("changed", {}).get("next_state") for v in ("routine", "random")]
     gap = None if None in seq else round(float(seq[0]) - float(seq[1]), 1)
+    held_rates = {v: {s: _rates(c) for s, c in sorted(strata.items())} for v, strata in held.items()}
+    timed = [held_rates[v].get("all", {}).get("with_time") for v in ("routine", "random")]
     return {"scenes": scenes, "params": {"grid_s": p.grid_s, "grid_hours": list(p.grid_hours),
-                                         "hour_bin_h": p.hour_bin_h}, "worlds": worlds, "gain": gains,
-            "sequence_gap": gap}
+                                         "hour_bin_h": p.hour_bin_h, "train_days": [train.start, train.stop - 1],
+                                         "test_days": [test.start, test.stop - 1]},
+            "worlds": worlds, "gain": gains, "sequence_gap": gap, "held_out": held_rates,
+            "held_out_gap": None if None in timed else round(float(timed[0]) - float(timed[1]), 1)}
+
+
+def _mobility(path: Path) -> dict[str, str]:
+    """Object id -> mobility regime, from the build's private household profile."""
+    if not path.is_file():
+        msg = describe("build folder lacks the household profile the ceiling needs", file=path,
+                       expected="a complete build (evoworld build-scene)", found="missing", fix="rebuild the scene")
+        raise EvaluationError(msg)
+    return {str(o["object_id"]): str(o["mobility"]) for o in json.loads(path.read_text(encoding="utf-8"))["objects"]}
 
 
 def _rates(c: Counter) -> dict[str, Any]:
@@ -257,4 +331,18 @@ def format_ceiling(rep: Mapping[str, Any]) -> str:
     gap = rep.get("sequence_gap")
     lines.append("sequence gap (next_state on changed episodes, routine - random): "
                  + (f"{gap:+.1f} points" if gap is not None else "-"))
+    held = rep.get("held_out")
+    if held:
+        days = rep["params"]
+        lines.append(f"held out: where did it go? fitted on days {days['train_days'][0]}-{days['train_days'][1]}, "
+                     f"scored on days {days['test_days'][0]}-{days['test_days'][1]}, grid times when the object "
+                     "is not where it was last seen (Top-1 %)")
+        lines.append(f"{'world':8s} {'stratum':10s} {'n':>6s} {'with_time':>9s} {'without_time':>12s}")
+        for v, strata in held.items():
+            for s, row in strata.items():
+                cells = [f"{row.get(k):>{w}}" if row.get(k) is not None else f"{'-':>{w}}"
+                         for k, w in (("with_time", 9), ("without_time", 12))]
+                lines.append(f"{v:8s} {s:10s} {row['n']:>6d} " + " ".join(cells))
+        hg = rep.get("held_out_gap")
+        lines.append("held-out gap (with_time, routine - random): " + (f"{hg:+.1f} points" if hg is not None else "-"))
     return "\n".join(lines)

@@ -42,6 +42,24 @@ def test_clock_table_knows_the_daily_cycle_that_last_seen_misses():
     assert out["changed"]["next_state"] == 10  # after the shelf comes the table
 
 
+def test_held_out_changes_credit_the_clock_only_where_the_hour_names_the_place():
+    """shelf -> table 08-12 h, shelf -> desk 14-20 h, every day; seen on the shelf at 07:00."""
+    t, frm, to = [], [], []
+    for d in range(10):
+        t += [d * DAY + h * H for h in (8, 12, 14, 20)]
+        frm += ["st_shelf", "st_table", "st_shelf", "st_desk"]
+        to += ["st_table", "st_shelf", "st_desk", "st_shelf"]
+    events = pa.table({"t": t, "object_id": ["obj_mug"] * len(t), "from_state": frm, "to_state": to})
+    obs = pa.table({"t": [d * DAY + 7 * H for d in range(10)], "object_id": ["obj_mug"] * 10,
+                    "state_id": ["st_shelf"] * 10, "outcome": ["seen"] * 10})
+    out = ceiling.held_out_changes(ceiling.timelines(events), ceiling.sightings(obs), {"obj_mug": "routine"},
+                                   range(0, 8), range(8, 10), P)
+    per_day = (4 + 6) * 4  # changed 15-min grid times a day: 4 h on the table, 6 h on the desk
+    assert out["all"]["n"] == out["routine"]["n"] == 2 * per_day
+    assert out["all"]["with_time"] == 2 * per_day  # the hour says table or desk
+    assert out["all"]["without_time"] == 2 * 6 * 4  # without it, always the desk (the longer stay)
+
+
 def test_clock_table_falls_back_to_last_seen_without_truth_for_the_key():
     events, obs = _daily_cycle(3)
     # an object with sightings but no events: its table cells are empty, so the ceiling is Last Seen
@@ -76,6 +94,13 @@ def test_ceiling_of_a_real_build_scores_every_navigation_episode():
     assert rep["sequence_gap"] == pytest.approx(seq[0] - seq[1], abs=0.051)
     # the static world has no events: the clock table can only repeat the last sighting
     assert rep["gain"]["static"] == 0.0
+    # held out: only the moving worlds, every changed grid time counted once per stratum
+    assert set(rep["held_out"]) == {"routine", "random"}
+    for strata in rep["held_out"].values():
+        assert strata["all"]["n"] == sum(r["n"] for s, r in strata.items() if s != "all") > 0
+        assert 0.0 <= strata["all"]["with_time"] <= 100.0
+    assert rep["held_out_gap"] == pytest.approx(
+        rep["held_out"]["routine"]["all"]["with_time"] - rep["held_out"]["random"]["all"]["with_time"], abs=0.051)
     # moving worlds: the table is fitted on the truth, so it never does worse than Last Seen by much
     assert rep["worlds"]["routine"]["all"]["clock_table"] >= rep["worlds"]["routine"]["all"]["last_seen"] - 2.0
 
