@@ -216,7 +216,6 @@ class HighLevelEnv:
         self.known = set(self.candidates)
         self.seen_recs = np.zeros(len(self.w.state_ids), dtype=bool)
         self.union_bits = np.zeros(len(self.w.index.sample_points), dtype=bool)
-        self.covered = np.zeros(len(self.w.state_ids), dtype=bool)
         self.at_vp: int | None = None  # viewpoint row the agent stands at (None: elsewhere)
         self.last_inspected: str | None = None
         self.inspected: set[str] = set()
@@ -283,21 +282,22 @@ class HighLevelEnv:
         self.view_pose = np.asarray(geom.pose, dtype=np.float64)
         return evidence, {"verified": verified, "true_rec": true_rec, "looked": looked}
 
+    def covered_fraction(self, rec: int) -> float:
+        """Cumulative coverage C of receptacle ``rec``: its share of samples seen by any view so far."""
+        sample_rec = self.w.model.sample_rec
+        return float((sample_rec[self.union_bits] == rec).sum() / max(int(self.w.model.rec_n[rec]), 1))
+
     def _first_inspection(self, cov_now: np.ndarray, true_rec: int, kind: str) -> None:
-        """Record the first candidate to reach sufficient cumulative coverage."""
-        newly = np.flatnonzero(cov_now >= self.p.sufficient_coverage)
-        newly = [int(r) for r in newly if not self.covered[r]]
-        self.covered[newly] = True
-        if self.trace.first_inspection is not None:
+        """Record the first sufficiently covered inspection: the first INSPECT after whose view
+        the inspected state's cumulative coverage is C >= 0.70 (the reference code's "first
+        covered inspection"). Travel views add coverage but are not inspections: counting
+        them made the first candidate a start or en-route view happened to cover "first", so
+        Last Seen scored about 20% in static worlds, where its first inspection is right."""
+        if self.trace.first_inspection is not None or kind != "inspect":
             return
-        cand = [r for r in newly if r in set(self.cand_recs.tolist())]
-        if not cand:
-            return
-        # Several candidates covered by the same view: the one being inspected, else the
-        # most covered (ties by state id) is "first".
-        target = self.w.rec_of_state.get(self.last_inspected or "", -1) if kind == "inspect" else -1
-        first = target if target in cand else sorted(cand, key=lambda r: (-cov_now[r], self.w.state_ids[r]))[0]
-        self.trace.first_inspection = first == true_rec
+        rec = self.w.rec_of_state.get(self.last_inspected or "", -1)
+        if rec >= 0 and cov_now[rec] >= self.p.sufficient_coverage:
+            self.trace.first_inspection = rec == true_rec
 
     # -- travel ---------------------------------------------------------------------------
 

@@ -17,10 +17,11 @@ Navigation (N1-N5), per episode (:class:`NavOutcome` -> :func:`navigation_column
   executed path (m), L_ref the fixed oracle path, or for N4 the dynamic oracle
   (:func:`dynamic_oracle_path`). L_ref = 0 gives ratio 1; an infinite L_ref (no oracle
   can reach the target) gives 0 and is counted (``oracle_infeasible``).
-- **First-Inspection SR**: the first *candidate* state whose cumulative coverage (union of
-  every view so far, en-route views included) reaches C >= 0.70 holds the target at that
-  moment. An episode with no sufficiently covered candidate counts as a failed first
-  inspection. Denominator: all episodes.
+- **First-Inspection SR**: the first sufficiently covered inspection holds the target at that
+  moment: the first INSPECT after whose view the inspected state's cumulative coverage
+  (union of every view so far, en-route views included) is C >= 0.70. Travel views add
+  coverage but are not inspections. An episode with no sufficiently covered inspection
+  counts as a failed first inspection. Denominator: all episodes.
 - **Search SR**: the target was verified (true visible fraction >= 0.20 at its true state)
   by some view within the budgets, whether or not the agent then stopped correctly.
 - **Recovery SR**: among episodes whose first inspection failed (including no covered

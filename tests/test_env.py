@@ -200,3 +200,32 @@ def test_reported_beliefs_are_kept_and_malformed_ones_counted(world, episodes):
     assert len(env.trace.beliefs) == 1 and env.trace.beliefs[0]["true_state"] == env.priv["current_state"]
     assert [p.split(": ", 1)[1].split(" ")[0] for p in env.trace.belief_problems] == ["probabilities", "state",
                                                                                        "probabilities"]
+
+
+def test_first_inspection_counts_inspections_not_travel_views(world, episodes):
+    """Arriving at a wrong candidate by NAVIGATE_TO covers it but is no inspection; the first
+    covered INSPECT decides (right state: True; a wrong state first: False)."""
+    p = MetricParams.from_manifest()
+    checked = 0
+    for k, pub in enumerate(r for r in episodes.public if r["task_type"] == "N2"):
+        truth = episodes.private[pub["episode_id"]]["current_state"]
+        wrong = [s for s in pub["candidate_states"] if s not in (truth, "unknown")]
+        if not wrong:
+            continue
+        env = _env(world, episodes, k, "N2")
+        while not env.step({"action": "NAVIGATE_TO", "state_id": wrong[0]}).get("arrived"):
+            assert not env.done
+        assert env.trace.first_inspection is None  # the arrival view is not an inspection
+        env.step({"action": "INSPECT", "state_id": truth})
+        rec = world.rec_of_state[truth]
+        if env.covered_fraction(rec) < p.sufficient_coverage:
+            continue  # an inspection that covered too little is not a "covered inspection"
+        assert env.trace.first_inspection is True
+        other = _env(world, episodes, k, "N2")
+        other.step({"action": "INSPECT", "state_id": wrong[0]})
+        if other.covered_fraction(world.rec_of_state[wrong[0]]) >= p.sufficient_coverage:
+            assert other.trace.first_inspection is False
+            checked += 1
+        if checked >= 3:
+            break
+    assert checked >= 1, "no N2 episode with two covered candidates in the quick build"
