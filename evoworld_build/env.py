@@ -218,6 +218,7 @@ class HighLevelEnv:
         self.union_bits = np.zeros(len(self.w.index.sample_points), dtype=bool)
         self.at_vp: int | None = None  # viewpoint row the agent stands at (None: elsewhere)
         self.last_inspected: str | None = None
+        self.looking_at: str | None = None  # state a NAVIGATE_TO / INSPECT of this step goes to look at
         self.inspected: set[str] = set()
         self.inspected_vps: set[int] = set()  # viewpoint rows INSPECT has looked from
         self.view_pose = self._camera_pose()
@@ -288,14 +289,16 @@ class HighLevelEnv:
         return float((sample_rec[self.union_bits] == rec).sum() / max(int(self.w.model.rec_n[rec]), 1))
 
     def _first_inspection(self, cov_now: np.ndarray, true_rec: int, kind: str) -> None:
-        """Record the first sufficiently covered inspection: the first INSPECT after whose view
-        the inspected state's cumulative coverage is C >= 0.70 (the reference code's "first
-        covered inspection"). Travel views add coverage but are not inspections: counting
-        them made the first candidate a start or en-route view happened to cover "first", so
-        Last Seen scored about 20% in static worlds, where its first inspection is right."""
-        if self.trace.first_inspection is not None or kind != "inspect":
+        """Record the first sufficiently covered inspection: the first look the agent went to
+        take at a state (an INSPECT, or the arrival view of a NAVIGATE_TO, both from the
+        state's viewpoint) after which that state's cumulative coverage is C >= 0.70 (the
+        reference code's "first covered inspection"). Views on the way to somewhere else add
+        coverage but are no inspection of what they pass: counting them let the start view
+        or an en-route view decide, and Last Seen scored about 20% in static worlds, where
+        its first inspection is right."""
+        if self.trace.first_inspection is not None or kind not in ("inspect", "viewpoint"):
             return
-        rec = self.w.rec_of_state.get(self.last_inspected or "", -1)
+        rec = self.w.rec_of_state.get(self.looking_at or "", -1)
         if rec >= 0 and cov_now[rec] >= self.p.sufficient_coverage:
             self.trace.first_inspection = rec == true_rec
 
@@ -416,6 +419,7 @@ class HighLevelEnv:
                                "evidence": [], "revealed_states": [], "arrived": False}
         self.step_no += 1
         reason = problem
+        self.looking_at = state if name in STATE_ACTIONS else None
         if not problem:
             reason = getattr(self, f"_do_{name.lower()}")(state, obs)
         if not reason and self.step_no >= self.p.max_steps and not self.done:

@@ -18,10 +18,12 @@ Navigation (N1-N5), per episode (:class:`NavOutcome` -> :func:`navigation_column
   (:func:`dynamic_oracle_path`). L_ref = 0 gives ratio 1; an infinite L_ref (no oracle
   can reach the target) gives 0 and is counted (``oracle_infeasible``).
 - **First-Inspection SR**: the first sufficiently covered inspection holds the target at that
-  moment: the first INSPECT after whose view the inspected state's cumulative coverage
-  (union of every view so far, en-route views included) is C >= 0.70. Travel views add
-  coverage but are not inspections. An episode with no sufficiently covered inspection
-  counts as a failed first inspection. Denominator: all episodes.
+  moment. An inspection is a look the agent went to take at a state: an INSPECT, or the
+  arrival view of a NAVIGATE_TO (both from the state's viewpoint). It is sufficiently
+  covered when the state's cumulative coverage (union of every view so far, en-route views
+  included) is then C >= 0.70. Views on the way to somewhere else add coverage but inspect
+  nothing. An episode with no covered inspection counts as a failed first inspection.
+  Denominator: all episodes.
 - **Search SR**: the target was verified (true visible fraction >= 0.20 at its true state)
   by some view within the budgets, whether or not the agent then stopped correctly.
 - **Recovery SR**: among episodes whose first inspection failed (including no covered

@@ -202,30 +202,32 @@ def test_reported_beliefs_are_kept_and_malformed_ones_counted(world, episodes):
                                                                                        "probabilities"]
 
 
-def test_first_inspection_counts_inspections_not_travel_views(world, episodes):
-    """Arriving at a wrong candidate by NAVIGATE_TO covers it but is no inspection; the first
-    covered INSPECT decides (right state: True; a wrong state first: False)."""
+def test_first_inspection_is_the_first_place_the_agent_went_to_look(world, episodes):
+    """Going to the true state is a right first inspection even when views on the way covered
+    other candidates first; going to a wrong state first is a wrong one."""
     p = MetricParams.from_manifest()
-    checked = 0
+    passed_others = right = wrong_first = 0
     for k, pub in enumerate(r for r in episodes.public if r["task_type"] == "N2"):
         truth = episodes.private[pub["episode_id"]]["current_state"]
-        wrong = [s for s in pub["candidate_states"] if s not in (truth, "unknown")]
-        if not wrong:
+        others = [s for s in pub["candidate_states"] if s not in (truth, "unknown")]
+        if not others:
             continue
         env = _env(world, episodes, k, "N2")
-        while not env.step({"action": "NAVIGATE_TO", "state_id": wrong[0]}).get("arrived"):
+        covered_before = False
+        while not env.step({"action": "NAVIGATE_TO", "state_id": truth}).get("arrived"):
             assert not env.done
-        assert env.trace.first_inspection is None  # the arrival view is not an inspection
-        env.step({"action": "INSPECT", "state_id": truth})
-        rec = world.rec_of_state[truth]
-        if env.covered_fraction(rec) < p.sufficient_coverage:
-            continue  # an inspection that covered too little is not a "covered inspection"
+            covered_before |= any(env.covered_fraction(world.rec_of_state[s]) >= p.sufficient_coverage
+                                  for s in others)
+        if env.covered_fraction(world.rec_of_state[truth]) < p.sufficient_coverage:
+            continue  # the arrival view covered too little: no covered inspection yet
         assert env.trace.first_inspection is True
+        right += 1
+        passed_others += covered_before
         other = _env(world, episodes, k, "N2")
-        other.step({"action": "INSPECT", "state_id": wrong[0]})
-        if other.covered_fraction(world.rec_of_state[wrong[0]]) >= p.sufficient_coverage:
+        other.step({"action": "INSPECT", "state_id": others[0]})
+        if other.covered_fraction(world.rec_of_state[others[0]]) >= p.sufficient_coverage:
             assert other.trace.first_inspection is False
-            checked += 1
-        if checked >= 3:
+            wrong_first += 1
+        if passed_others >= 2 and wrong_first >= 2:
             break
-    assert checked >= 1, "no N2 episode with two covered candidates in the quick build"
+    assert passed_others >= 1 and wrong_first >= 1, (right, passed_others, wrong_first)
