@@ -13,6 +13,9 @@
 - ``cross_split_duplicates``: a pair group, query or near-duplicate group in two splits.
 - ``transition_groups_within_split`` (non-blocking): queries about the same hidden
   transition (the target's last event before the query) all in one split.
+- ``cross_episode_futures`` (non-blocking): another episode of the split, joined to this
+  one through shared history evidence ids, holds a sighting of its target after its query
+  time (what an offline P-track predictor can read; agents in the loop cannot).
 - ``paired_variants_consistent``: every pair group is the three worlds with identical public
   fields other than ``episode_id`` and ``history_evidence_ids``.
 - ``physics_valid``, ``goals_reachable``: the answer is a physically valid placement with a
@@ -708,6 +711,88 @@ def transition_groups_within_split(inp: AuditInputs) -> list[dict[str, Any]]:
     return broadcast(FAMILY, "transition_groups_within_split", inp.column("episode_id"), failures, summary)
 
 
+def _linked_components(eh: Any, n_episodes: int) -> np.ndarray:
+    """(n_episodes,) component of each episode: episodes whose histories share an evidence id,
+    directly or through others (the pieces of one world's patrol log an adversary can join)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    ok = eh.rows >= 0
+    n_rows = int(eh.rows.max()) + 1 if ok.any() else 0
+    ep, hr = eh.episode[ok], eh.rows[ok] + n_episodes  # one node per episode, then per history row
+    size = n_episodes + n_rows
+    graph = coo_matrix((np.ones(len(ep), dtype=np.int8), (ep, hr)), shape=(size, size))
+    return connected_components(graph, directed=False)[1][:n_episodes]
+
+
+def cross_episode_futures(inp: AuditInputs) -> list[dict[str, Any]]:
+    """Offline files: another episode of the split, linked to this one through shared history
+    evidence, holds a positive sighting of this episode's target after its query time.
+
+    Each episode's own history is past-only (``future_timestamps``), but a later episode of
+    the same world and target carries the sightings in between; its evidence ids overlap this
+    episode's, so the two can be joined from public files alone. An agent in the loop sees
+    one episode at a time and is not affected; a P-track predictor reading the whole split
+    is. Non-blocking: offline files of many queries per world always carry this (the remedy
+    is scoring predictions through a one-episode-at-a-time protocol). With private answers
+    the summary gives what the join buys: Top-1 of "the next linked sighting, else the last
+    own sighting" against Last Seen.
+    """
+    j = inp.joined
+    n = len(j)
+    eh = inp.episode_history
+    hist = inp.history
+    h_t = hist["t"].to_numpy(zero_copy_only=False).astype(np.float64)
+    h_obj = np.asarray(hist["object_id"].to_pylist(), dtype=object)
+    h_state = np.asarray(hist["state_id"].to_pylist(), dtype=object)
+    h_seen = np.asarray([o == "seen" for o in hist["outcome"].to_pylist()], dtype=bool)
+    comp = _linked_components(eh, n)
+    qt = j.query_time.to_numpy(dtype=np.float64)
+    obj = np.asarray(inp.column("object_id"), dtype=object)
+    split = np.asarray(inp.column("split"), dtype=object)
+    ok = eh.rows >= 0
+    ref_ep, ref_row = eh.episode[ok], eh.rows[ok]
+    keep = h_seen[ref_row] & (h_obj[ref_row] == obj[ref_ep])  # positive sightings of the target
+    pool: dict[tuple, set[int]] = defaultdict(set)  # (component, split, object) -> history rows
+    for e, r in zip(ref_ep[keep].tolist(), ref_row[keep].tolist(), strict=True):
+        pool[(int(comp[e]), split[e], obj[e])].add(r)
+    sorted_pool = {k: np.array(sorted(v, key=lambda r: (h_t[r], r)), dtype=np.int64) for k, v in pool.items()}
+    own_last: dict[int, int] = {}
+    for e, r in zip(ref_ep[keep].tolist(), ref_row[keep].tolist(), strict=True):
+        if h_t[r] <= qt[e] and (e not in own_last or h_t[r] >= h_t[own_last[e]]):
+            own_last[e] = r
+    failures: dict[str, str] = {}
+    hint: dict[int, int] = {}
+    eids = inp.column("episode_id")
+    for i in range(n):
+        rows = sorted_pool.get((int(comp[i]), split[i], obj[i]))
+        if rows is None:
+            continue
+        k = int(np.searchsorted(h_t[rows], qt[i], side="right"))
+        if k < len(rows):
+            r = int(rows[k])
+            hint[i] = r
+            failures[eids[i]] = (f"a linked episode's history sees the target at {h_state[r]} at t={h_t[r]:.1f}, "
+                                 f"{h_t[r] - qt[i]:.0f} s after this query")
+    detail = f"{len(failures)} of {n} episodes have a linked later sighting of their target"
+    if "current_state" in j and "world_variant" in j:
+        truth, world = j["current_state"].tolist(), j["world_variant"].tolist()
+        parts = []
+        for v in VARIANTS:
+            has = [i for i in range(n) if world[i] == v and isinstance(truth[i], str)]
+            if not has:
+                continue
+            ls = [h_state[own_last[i]] if i in own_last else None for i in has]
+            join = [h_state[hint[i]] if i in hint else g for i, g in zip(has, ls, strict=True)]
+            top_ls = np.mean([g == truth[i] for i, g in zip(has, ls, strict=True)])
+            top_join = np.mean([g == truth[i] for i, g in zip(has, join, strict=True)])
+            parts.append(f"{v} {top_join:.3f} vs {top_ls:.3f}")
+        if parts:
+            detail += "; Top-1 of the join vs Last Seen: " + ", ".join(parts)
+    summary = [row(FAMILY, "cross_episode_futures", not failures, value=len(failures), threshold=0, detail=detail)]
+    return broadcast(FAMILY, "cross_episode_futures", eids, failures, summary)
+
+
 def _canon(v: Any) -> Any:
     if isinstance(v, np.ndarray):
         return [_canon(x) for x in v.tolist()]
@@ -970,6 +1055,8 @@ CHECKS = (
     Check("cross_split_duplicates", FAMILY, True, cross_split_duplicates),
     Check("transition_groups_within_split", FAMILY, False, transition_groups_within_split, True,
           "non-blocking: splits.py links near-duplicates only (see report)"),
+    Check("cross_episode_futures", FAMILY, False, cross_episode_futures, False,
+          "non-blocking: offline files of many queries per world link later sightings (see report)"),
     Check("paired_variants_consistent", FAMILY, True, paired_variants_consistent),
     Check("physics_valid", FAMILY, True, physics_valid, True),
     Check("goals_reachable", FAMILY, True, goals_reachable, True),

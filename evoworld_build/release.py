@@ -106,7 +106,7 @@ class SceneBuild:
 #: validity, id derivability and patrol independence are audited once, not twice.
 RELEASE_ROW_CHECKS = ("query_time_cutoff", "history_is_last_k", "positive_observation", "candidates_well_formed",
                       "future_timestamps", "private_values", "cross_split_duplicates",
-                      "transition_groups_within_split", "paired_variants_consistent")
+                      "transition_groups_within_split", "cross_episode_futures", "paired_variants_consistent")
 #: Checks run once over every episode of the release, on the few columns they read (a
 #: statistical test: one scene's slice would be a small sample tested many times over).
 RELEASE_WIDE_CHECKS = {"answer_correlation": (("episode_id", "query_id", "pair_group_id", "candidate_states"),
@@ -727,7 +727,11 @@ def croissant(public_dir: Path, version: str, sizes: dict[str, dict[str, int]]) 
         "rai:dataBiases": ("Scene and household layouts follow the few source homes; activity statistics come "
                            "from a handful of households, mostly in one country."),
         "rai:dataLimitations": ("Observations come from a simulated detector on box proxies; the release is not a "
-                                "substitute for real-robot evaluation."),
+                                "substitute for real-robot evaluation. A split's episodes share one patrol log "
+                                "per world: a later episode's history, joined to an earlier one through shared "
+                                "evidence ids, shows sightings after the earlier query (audit check "
+                                "cross_episode_futures). Agents in the loop see one episode at a time; offline "
+                                "P-track predictions on a whole split can use them."),
         "rai:dataUseCases": "Evaluating object-location belief and search in changing homes. Do not train on test.",
         "rai:dataSocialImpact": "Household robots that find objects; no people are observed.",
         "rai:dataReleaseMaintenancePlan": "Semantic versions; see README (patch/minor/major).",

@@ -231,6 +231,41 @@ def test_unknown_check_is_refused(tmp_path):
         runner.checks_for(inp, ["no_such_check"])
 
 
+def test_cross_episode_futures_match_a_brute_force_join_on_a_real_build():
+    """The check's verdict equals its definition: walk the episodes linked through shared
+    evidence ids (transitively, same split and target) and look for a later sighting."""
+    from collections import defaultdict
+
+    from evoworld_build import evaluator
+    from tests.evaluation_fixtures import built_scene
+
+    inp = inputs.load_build(built_scene(), evaluator.dev_root_seed())
+    rows = leakage.cross_episode_futures(inp)
+    failed = {r["episode_id"] for r in rows if r["episode_id"] and not r["passed"]}
+    pub = inp.public.to_pandas()
+    hist = inp.history.to_pandas().set_index("evidence_id")
+    by_id: dict[str, set[int]] = defaultdict(set)
+    for i, ids in enumerate(pub.history_evidence_ids):
+        for e in ids if ids is not None else []:
+            by_id[e].add(i)
+    g = seeding.rng(3, "cross-episode-sample")
+    sample = g.choice(len(pub), size=min(150, len(pub)), replace=False)
+    for i in sample.tolist():
+        seen_eps, todo = {i}, [i]
+        while todo:  # the episodes an adversary can join to episode i
+            k = todo.pop()
+            for e in pub.history_evidence_ids[k] if pub.history_evidence_ids[k] is not None else []:
+                for m in by_id[e] - seen_eps:
+                    seen_eps.add(m)
+                    todo.append(m)
+        ids = {e for k in seen_eps if pub.split[k] == pub.split[i]
+               for e in (pub.history_evidence_ids[k] if pub.history_evidence_ids[k] is not None else [])}
+        h = hist.loc[sorted(e for e in ids if e in hist.index)]
+        later = h[(h.object_id == pub.object_id[i]) & (h.outcome == "seen") & (h.t > pub.query_time[i])]
+        assert (pub.episode_id[i] in failed) == (len(later) > 0), pub.episode_id[i]
+    assert 0 < len(failed) < len(pub)  # many queries per world link later sightings, not all do
+
+
 # -- on the real release (slow) ------------------------------------------------------------
 
 
