@@ -5,7 +5,8 @@ the routine and the random world is inside the noise of a single build. This scr
 households of each scene: the development seed, then N - 1 root seeds derived from it. It
 builds each one, runs Last Seen (shared planner) and the reference agent on every test
 episode, and prints the gain table of each household, of each scene and of all of them
-pooled. The pooled bootstrap resamples (scene, household, query) triples.
+pooled. The pooled bootstrap resamples (scene, household, query) triples. A last table gives
+SR per world and target transition (unchanged, returned, changed), pooled.
 
     .venv/bin/python benchmarks/paired_worlds.py --out DIR [--scene ID ...] [--households 4]
         [--cache DIR] [--methods planner_last_seen,reference]
@@ -79,6 +80,38 @@ def gains(succ: dict[tuple[str, int], dict[str, dict]], methods: list[str], p: M
     return solvability.gain_table(pooled[base], others, p, base, seeding.rng(0, "bootstrap", key))
 
 
+#: Transition classes of the private episodes, grouped: where the gains can come from.
+CLASS_GROUPS = {"unchanged": "unchanged", "returned": "returned", "cross_region": "changed",
+                "within_region": "changed"}
+
+
+def transition_classes(scene_dir: Path) -> dict[str, str]:
+    """Episode id -> unchanged | returned | changed (private: the hidden transition class)."""
+    eps = evaluator.load_episodes(scene_dir, "test", evaluator.NAV_FAMILIES, with_history=False)
+    return {e: CLASS_GROUPS.get(str(row["transition_class"]), str(row["transition_class"]))
+            for e, row in eps.private.items()}
+
+
+def by_transition(records: dict[tuple[str, int], dict[str, list[dict]]], classes: dict[tuple[str, int], dict],
+                  methods: list[str]) -> list[str]:
+    """SR per world and transition class, pooled: a gain that is equal in both worlds on
+    changed targets cannot become a routine-minus-random contrast."""
+    cells: dict[tuple[str, str], dict[str, list[float]]] = {}
+    for cluster, per_method in records.items():
+        for m in methods:
+            for rec in per_method[m]:
+                key = (rec["world_variant"], classes[cluster].get(rec["episode_id"], "?"))
+                cells.setdefault(key, {x: [] for x in methods})[m].append(float(bool(rec["success"])))
+    lines = ["| world | targets | episodes | " + " | ".join(f"{m} SR" for m in methods)
+             + f" | gain over {methods[0]} |", "|---|---|---|" + "---|" * (len(methods) + 1)]
+    for (world, cls), sr in sorted(cells.items()):
+        n = len(sr[methods[0]])
+        rates = [100.0 * sum(sr[m]) / max(1, len(sr[m])) for m in methods]
+        lines.append(f"| {world} | {cls} | {n} | " + " | ".join(f"{r:.1f}" for r in rates)
+                     + " | " + " / ".join(f"{r - rates[0]:+.1f}" for r in rates[1:]) + " |")
+    return lines
+
+
 def show(title: str, table: dict) -> None:
     print(f"\n{title}: {table['queries']} queries")
     print("\n".join(solvability.paired_gains_lines(table)))
@@ -103,6 +136,8 @@ def main() -> None:
     cache = a.cache or config.cache_dir()
     p = MetricParams.from_manifest()
     succ: dict[tuple[str, int], dict[str, dict]] = {}
+    records: dict[tuple[str, int], dict[str, list[dict]]] = {}
+    classes: dict[tuple[str, int], dict[str, str]] = {}
     for scene in scenes:
         for k in range(a.households):
             home = a.out / scene / f"h{k}"
@@ -112,7 +147,9 @@ def main() -> None:
                 scene_dir, seed = build_household(scene, k, home, cache)
                 validate_household(scene_dir, seed, out, methods)
                 print(f"{scene} household {k}: {time.perf_counter() - t0:.0f} s")
-            succ[scene, k] = {m: solvability.successes(method_records(out, m), cluster=(scene, k)) for m in methods}
+            records[scene, k] = {m: method_records(out, m) for m in methods}
+            succ[scene, k] = {m: solvability.successes(records[scene, k][m], cluster=(scene, k)) for m in methods}
+            classes[scene, k] = transition_classes(home / "build" / scene)
     tables: dict = {"scenes": scenes, "methods": methods, "households": {}, "per_scene": {}}
     for (scene, k), one in succ.items():
         t = gains({(scene, k): one}, methods, p, f"HOUSEHOLD|{scene}|{k}")
@@ -124,6 +161,9 @@ def main() -> None:
         show(f"{scene}, {a.households} households pooled", t)
     tables["pooled"] = gains(succ, methods, p, "POOLED")
     show(f"pooled over {len(scenes)} scene(s) x {a.households} households", tables["pooled"])
+    tables["by_transition"] = by_transition(records, classes, methods)
+    print("\nSR (%) by world and target transition, pooled (changed = cross- or within-region):")
+    print("\n".join(tables["by_transition"]))
     parquet_io.atomic_write_json(a.out / "paired_worlds.json", tables)
     print(f"\nwrote {a.out / 'paired_worlds.json'}")
 
