@@ -33,6 +33,7 @@ import hashlib
 import math
 import re
 from collections import defaultdict
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -776,21 +777,24 @@ def cross_episode_futures(inp: AuditInputs) -> list[dict[str, Any]]:
                                  f"{h_t[r] - qt[i]:.0f} s after this query")
     detail = f"{len(failures)} of {n} episodes have a linked later sighting of their target"
     if "current_state" in j and "world_variant" in j:
-        truth, world = j["current_state"].tolist(), j["world_variant"].tolist()
-        parts = []
-        for v in VARIANTS:
-            has = [i for i in range(n) if world[i] == v and isinstance(truth[i], str)]
-            if not has:
-                continue
-            ls = [h_state[own_last[i]] if i in own_last else None for i in has]
-            join = [h_state[hint[i]] if i in hint else g for i, g in zip(has, ls, strict=True)]
-            top_ls = np.mean([g == truth[i] for i, g in zip(has, ls, strict=True)])
-            top_join = np.mean([g == truth[i] for i, g in zip(has, join, strict=True)])
-            parts.append(f"{v} {top_join:.3f} vs {top_ls:.3f}")
-        if parts:
-            detail += "; Top-1 of the join vs Last Seen: " + ", ".join(parts)
+        last_seen = {i: h_state[r] for i, r in own_last.items()}
+        joined = {**last_seen, **{i: h_state[r] for i, r in hint.items()}}
+        detail += "; Top-1 of the join vs Last Seen: " + _top1_by_world(j, joined, last_seen)
     summary = [row(FAMILY, "cross_episode_futures", not failures, value=len(failures), threshold=0, detail=detail)]
     return broadcast(FAMILY, "cross_episode_futures", eids, failures, summary)
+
+
+def _top1_by_world(j: Any, guess: Mapping[int, str], base: Mapping[int, str]) -> str:
+    """'static a vs b, ...': Top-1 of two guesses (episode row -> state) against the private answers."""
+    truth, world = j["current_state"].tolist(), j["world_variant"].tolist()
+    parts = []
+    for v in VARIANTS:
+        rows = [i for i in range(len(j)) if world[i] == v and isinstance(truth[i], str)]
+        if rows:
+            a = np.mean([guess.get(i) == truth[i] for i in rows])
+            b = np.mean([base.get(i) == truth[i] for i in rows])
+            parts.append(f"{v} {a:.3f} vs {b:.3f}")
+    return ", ".join(parts) or "no answers"
 
 
 def _canon(v: Any) -> Any:

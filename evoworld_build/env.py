@@ -194,7 +194,6 @@ class HighLevelEnv:
             msg = describe("candidate state is not a receptacle of the scene", record=self.episode_id,
                            field="candidate_states", expected="state ids of kept receptacles", found=unknown[0])
             raise EvaluationError(msg)
-        self.cand_recs = np.array([world.rec_of_state[s] for s in self.candidates], dtype=np.int64)
         self.secret = seeding.id_secret(world.root_seed, AGENT_EVIDENCE_PURPOSE)
         self.min_new_coverage = float(manifest_params.value("build/default", "negative_update_new_coverage"))
         self.reset()
