@@ -13,19 +13,22 @@ SR per world and target transition (unchanged, returned, changed), pooled.
 
 DIR/<scene>/h<k>/ holds household k's build, its seed file and its validation report. The
 validation logs name true states, so DIR is private. DIR/paired_worlds.json holds the tables.
-Rerunning reuses every household whose validation report exists (delete it to re-measure
-after a code change). One household takes 4-8 minutes on 2 cores.
+Rerunning reuses every household whose validation report was made by the same code (the git
+commit plus uncommitted changes, recorded in h<k>/code.txt); a household measured by other
+code is measured again. One household takes 4-8 minutes on 2 cores.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
 
 from evoworld_build import catalog, config, evaluator, parquet_io, seeding, solvability  # noqa: E402
 from evoworld_build.cli_build import MIN_ROOT_SEED  # noqa: E402
@@ -54,6 +57,22 @@ def build_household(scene: str, k: int, home: Path, cache: Path) -> tuple[Path, 
         args += ["--seed-file", str(seed_file)]
     cli.main(args, standalone_mode=False)
     return home / "build" / scene, seed
+
+
+def code_fingerprint() -> str:
+    """The repository's commit and a hash of its uncommitted changes (what a measurement depends on)."""
+    import hashlib
+    import subprocess
+
+    def git(*args: str) -> bytes:
+        return subprocess.run(["git", *args], cwd=REPO, capture_output=True, check=True).stdout
+
+    try:
+        head = git("rev-parse", "HEAD").decode().strip()
+        dirty = hashlib.sha256(git("diff", "HEAD")).hexdigest()[:16]
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown (not a git checkout)"
+    return f"{head} {dirty}"
 
 
 def validate_household(scene_dir: Path, seed: int, out: Path, methods: list[str]) -> None:
@@ -138,14 +157,21 @@ def main() -> None:
     succ: dict[tuple[str, int], dict[str, dict]] = {}
     records: dict[tuple[str, int], dict[str, list[dict]]] = {}
     classes: dict[tuple[str, int], dict[str, str]] = {}
+    code = code_fingerprint()
     for scene in scenes:
         for k in range(a.households):
             home = a.out / scene / f"h{k}"
             out = home / "validate"
+            stamp = home / "code.txt"
+            measured_by = stamp.read_text(encoding="utf-8").strip() if stamp.is_file() else None
+            if (out / "solvability.json").is_file() and measured_by != code:
+                print(f"{scene} household {k}: measured by other code ({measured_by or 'unrecorded'}); measuring again")
+                shutil.rmtree(out)
             if not (out / "solvability.json").is_file():
                 t0 = time.perf_counter()
                 scene_dir, seed = build_household(scene, k, home, cache)
                 validate_household(scene_dir, seed, out, methods)
+                parquet_io.atomic_write_text(stamp, code + "\n")
                 print(f"{scene} household {k}: {time.perf_counter() - t0:.0f} s")
             records[scene, k] = {m: method_records(out, m) for m in methods}
             succ[scene, k] = {m: solvability.successes(records[scene, k][m], cluster=(scene, k)) for m in methods}

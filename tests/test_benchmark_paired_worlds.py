@@ -29,3 +29,12 @@ def test_by_transition_pools_households_per_world_and_class():
     lines = pw.by_transition(records, classes, ["ls", "ref"])
     assert lines[2:] == ["| routine | changed | 2 | 0.0 | 50.0 | +50.0 |",
                          "| routine | unchanged | 1 | 100.0 | 100.0 | +0.0 |"]
+
+
+def test_code_fingerprint_names_the_commit_and_changes_with_the_working_tree():
+    import subprocess
+
+    pw = _module()
+    head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True, check=True)
+    commit, dirty = pw.code_fingerprint().split()
+    assert commit == head.stdout.strip() and len(dirty) == 16
