@@ -54,7 +54,7 @@ through the shared planner, routine / random):
 - evo-house-017 (2 residents, 8 rooms): gap +4, gains +8.9 / +1.9.
 
 Each of these is one household, with intervals of about +-8 points. Pooled over households
-(``benchmarks/paired_worlds.py``): the default house, 4 households, +3.6 / +4.6; the two
+(``benchmarks/paired_worlds.py``): the default house, 4 households, +3.3 / +3.1 (1bc2473); the two
 8-room houses, 3 households each, +5.3 / +2.3.
 """
 
