@@ -153,22 +153,25 @@ def release_group(ctx: click.Context, version: str | None, out: Path | None, sce
     out.mkdir(parents=True, exist_ok=True)
     public_dir, _ = release.folder_names(out, version)
     staging = staging or out / f".staging-{public_dir.name}"
-    bar, on_progress, on_done, on_step = _progress_bar(scene_ids)
     start = time.perf_counter()
-    try:
-        builds, failed, outcomes = executors.build_scenes(scene_ids, root_seed=root_seed, cache=cache or config.cache_dir(),
-                                                   staging=staging, queries_per_day=queries_per_day, executor=ex,
-                                                   on_progress=on_progress, on_done=on_done)
-        report = None
-        if solvability and builds:
-            bar.write("solvability gate over the built scenes ...")
-            report = release.release_solvability(builds, staging / "_solvability", root_seed=root_seed, echo=bar.write)
-        res = release.make_release(version, out, builds, root_seed=root_seed, echo=bar.write, failed_scenes=failed,
-                                   on_step=on_step, workers=ex.workers, solvability=report)
-    finally:
-        bar.close()
-    if not keep_staging:
-        shutil.rmtree(staging, ignore_errors=True)
+    with release.release_lock(out, public_dir):  # one run per release folder at a time
+        bar, on_progress, on_done, on_step = _progress_bar(scene_ids)
+        try:
+            builds, failed, outcomes = executors.build_scenes(
+                scene_ids, root_seed=root_seed, cache=cache or config.cache_dir(), staging=staging,
+                queries_per_day=queries_per_day, executor=ex, on_progress=on_progress, on_done=on_done)
+            report = None
+            if solvability and builds:
+                bar.write("solvability gate over the built scenes ...")
+                report = release.release_solvability(builds, staging / "_solvability", root_seed=root_seed,
+                                                     echo=bar.write)
+            res = release.make_release(version, out, builds, root_seed=root_seed, echo=bar.write,
+                                       failed_scenes=failed, on_step=on_step, workers=ex.workers,
+                                       solvability=report)
+        finally:
+            bar.close()
+        if not keep_staging:
+            shutil.rmtree(staging, ignore_errors=True)
     click.echo(f"release {version}: {res.public_dir} (private bundle: {res.private_dir}) "
                f"in {time.perf_counter() - start:.0f} s")
     for cfg, by_split in sorted(res.sizes.items()):

@@ -30,12 +30,13 @@ or configs, existing records unchanged; major = records or split membership chan
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
 import re
 import shutil
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -60,6 +61,30 @@ def release_params() -> dict[str, Any]:
 
 def canary() -> str:
     return str(manifest_params.value("release/release", "canary"))
+
+
+@contextlib.contextmanager
+def release_lock(out: Path, public_dir: Path) -> Iterator[Path]:
+    """Hold ``<out>/.<release name>.lock`` for one run: a second run of the same release into
+    the same folder stops at once instead of writing the same staging and partial folders.
+    The lock is the operating system's (``flock``), so a killed run leaves none behind."""
+    import fcntl
+
+    path = Path(out) / f".{public_dir.name}.lock"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "a", encoding="utf-8") as fh:
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            msg = describe("another run is writing this release", file=path, expected="no other run",
+                           found="the lock is held", fix="wait for that run to finish (its staging folder "
+                           "resumes if it is stopped)")
+            raise UsageError(msg) from None
+        try:
+            yield path
+        finally:
+            path.unlink(missing_ok=True)
+            fcntl.flock(fh, fcntl.LOCK_UN)
 
 
 def folder_names(out: Path, version: str) -> tuple[Path, Path]:

@@ -35,6 +35,25 @@ def test_release_refuses_a_public_seed(tmp_path):
         release.make_release("0.1.0", tmp_path, [], root_seed=int(params.value("build/default", "dev_root_seed")))
 
 
+def test_a_second_run_of_the_same_release_stops_at_the_lock(tmp_path):
+    from click.testing import CliRunner
+
+    from evoworld_build.cli_release import release_group
+
+    seed = tmp_path / "seed.txt"
+    seed.write_text(str(rf.TEST_SEED))
+    out = tmp_path / "out"
+    public_dir, _ = release.folder_names(out, "0.1.0")
+    with release.release_lock(out, public_dir) as lock:  # the first run, still going
+        res = CliRunner().invoke(release_group, ["--version", "0.1.0", "--out", str(out), "--seed-file", str(seed)])
+        assert res.exit_code != 0 and "another run is writing this release" in str(res.exception or res.output)
+        assert str(lock) in str(res.exception or res.output)
+        assert not (out / f".staging-{public_dir.name}").exists()  # it stopped before building anything
+    assert not lock.exists()  # released and removed when the run ends
+    with release.release_lock(out, public_dir):  # and free for the next run
+        pass
+
+
 def test_citations_cover_every_adapter():
     cites = release.citations()
     assert set(cites) == {"aras", "casas", "hd_epic", "homer", "opportunity", "parahome"}
