@@ -62,7 +62,6 @@ from __future__ import annotations
 
 import bisect
 import itertools
-import json
 from collections import Counter, defaultdict
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
@@ -252,12 +251,16 @@ def _episodes_by_world(scene_dir: Path) -> dict[str, list[tuple[str, float, str,
     return out
 
 
-def _stage_table(path: Path, schema: str) -> Any:
+def _stage_file(path: Path) -> Path:
     if not path.is_file():
         msg = describe("build folder lacks a stage output the ceiling needs", file=path,
                        expected="a complete build (evoworld build-scene)", found="missing", fix="rebuild the scene")
         raise EvaluationError(msg)
-    return parquet_io.read_table(path, schema=schema)
+    return path
+
+
+def _stage_table(path: Path, schema: str) -> Any:
+    return parquet_io.read_table(_stage_file(path), schema=schema)
 
 
 def ceiling(build_dir: str | Path, params: CeilingParams | None = None) -> dict[str, Any]:
@@ -298,11 +301,8 @@ def ceiling(build_dir: str | Path, params: CeilingParams | None = None) -> dict[
 
 def _mobility(path: Path) -> dict[str, str]:
     """Object id -> mobility regime, from the build's private household profile."""
-    if not path.is_file():
-        msg = describe("build folder lacks the household profile the ceiling needs", file=path,
-                       expected="a complete build (evoworld build-scene)", found="missing", fix="rebuild the scene")
-        raise EvaluationError(msg)
-    return {str(o["object_id"]): str(o["mobility"]) for o in json.loads(path.read_text(encoding="utf-8"))["objects"]}
+    profile = parquet_io.read_json(_stage_file(path), schema="household_profile")
+    return {str(o["object_id"]): str(o["mobility"]) for o in profile["objects"]}
 
 
 def _rates(c: Counter) -> dict[str, Any]:
