@@ -9,6 +9,11 @@ digits for the hex form). Public ids are keyed hashes written in hex, and a 7-di
 seed turns up inside one of a few hundred thousand 16-digit ids by chance (it did: the dev
 seed 20260101 is 0x1352505, found in ``ev_1e1352505e064f49``). A seed that slipped into a
 file as a value stands alone.
+
+The 4-byte integer forms are not searched in a Parquet file's raw bytes. Its pages are
+compressed, and any 4 bytes occur there by chance about once per 4 GiB: a 7 MB P-track shard
+of the dev seed held 20260101's little-endian bytes and stopped the build. A seed stored as a
+value is found in the decoded columns instead (:func:`_parquet_values_hit`).
 """
 
 from __future__ import annotations
@@ -21,6 +26,10 @@ from evoworld_build import seeding
 
 #: Text encodings matched as whole numbers, and the digits that may not touch them.
 _NUMBER_DIGITS = {"decimal": "0-9", "hex": "0-9a-fA-F"}
+
+
+#: Byte forms too short to search in compressed Parquet pages; the decoded values are checked.
+_DECODED_IN_PARQUET = frozenset({"int32-le", "int32-be"})
 
 
 def _whole_number(pattern: str, digits: str) -> str:
@@ -56,7 +65,8 @@ def find_seed(paths: Iterable[Path], root_seed: int) -> list[tuple[str, str]]:
     for path in sorted(Path(p) for p in paths):
         data = path.read_bytes()
         hits.extend((str(path), name) for name, pat in pats.items()
-                    if (numbers[name].search(data) if name in numbers else pat in data))
+                    if not (path.suffix == ".parquet" and name in _DECODED_IN_PARQUET)
+                    and (numbers[name].search(data) if name in numbers else pat in data))
     return hits
 
 

@@ -291,3 +291,25 @@ def test_reference_layout_export_round_trip(built, tmp_path):
     bad = CliRunner().invoke(cli.main, ["export", str(scene_out), "--layout", "reference", "--out",
                                         str(tmp_path / "x"), "--private-out", str(tmp_path / "x" / "p")])
     assert bad.exit_code == 2 and "outside --out" in bad.output
+
+
+def test_seed_check_ignores_chance_bytes_in_parquet_pages(tmp_path):
+    """Any 4 bytes turn up in megabytes of compressed pages (the dev seed's int32 bytes sat in a
+    7 MB P-track shard); a seed stored as a value is still found, decoded."""
+    import struct
+
+    import pyarrow as pa
+
+    seed = 20260101
+    # a float whose 8 bytes start with the seed's little-endian int32 bytes: chance, not a leak
+    chance = struct.unpack("<d", seed.to_bytes(4, "little") + b"\x00\x00\xf0\x3f")[0]
+    path = tmp_path / "chance.parquet"
+    pq.write_table(pa.table({"x": [chance, 2.5]}), path, compression="none")
+    assert seed.to_bytes(4, "little") in path.read_bytes()
+    assert seed_leak.find_seed_anywhere([path], seed) == []
+    leak = tmp_path / "leak.parquet"
+    pq.write_table(pa.table({"c": pa.array([1, seed], type=pa.int32())}), leak)
+    assert seed_leak.find_seed_anywhere([leak], seed) == [(str(leak), "column c (integer)")]
+    raw = tmp_path / "frame.bin"
+    raw.write_bytes(b"\x00" + seed.to_bytes(4, "little"))
+    assert seed_leak.find_seed([raw], seed) == [(str(raw), "int32-le")]
