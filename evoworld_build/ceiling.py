@@ -18,6 +18,12 @@ it is scored against the episode's true state:
 - ``next_state``: scored on changed episodes only (true state != ``s_last``). It is the most
   frequent next placed state after ``s_last`` in the world's events: what knowing the
   sequence, but not the time, names.
+- ``yesterday``: changed episodes only. The true state at the same clock time one day before
+  the query: how far the world repeats itself from day to day. The paper's reference code
+  builds each history from sweeps at ``q - 3 d`` and ``q - 1 d``, so this is what its
+  routine worlds (one move a day at fixed hours) hand a belief. ``yesterday_gap`` is its
+  routine minus random: +2.5 points on the default house's dev seed (26.9% against 24.4%),
+  so these worlds hardly repeat themselves.
 
 The clock table is fitted in-sample, so in a random world it also scores by remembering that
 world's own days. The held-out section (:func:`held_out_changes`) does not: it fits on the
@@ -237,6 +243,10 @@ def score_world(episodes: Sequence[tuple[str, float, str, str]], tl: Mapping[str
             out["changed"]["n"] += 1
             out["changed"]["clock_table"] += clock == truth
             out["changed"]["next_state"] += _mode(nxt.get((obj, s_last))) == truth
+            # day-to-day regularity: the truth at the same clock time a day earlier (an
+            # object without events is where it always was: the sighting was a false alarm)
+            before = tl[obj].at(tq - DAY_S) if obj in tl else truth
+            out["changed"]["yesterday"] += tq >= DAY_S and before == truth
     return out
 
 
@@ -290,12 +300,15 @@ def ceiling(build_dir: str | Path, params: CeilingParams | None = None) -> dict[
     gains = {v: _gain(w.get("all")) for v, w in worlds.items()}
     seq = [worlds[v].get("changed", {}).get("next_state") for v in ("routine", "random")]
     gap = None if None in seq else round(float(seq[0]) - float(seq[1]), 1)
+    yday = [worlds[v].get("changed", {}).get("yesterday") for v in ("routine", "random")]
     held_rates = {v: {s: _rates(c) for s, c in sorted(strata.items())} for v, strata in held.items()}
     timed = [held_rates[v].get("all", {}).get("with_time") for v in ("routine", "random")]
     return {"scenes": scenes, "params": {"grid_s": p.grid_s, "grid_hours": list(p.grid_hours),
                                          "hour_bin_h": p.hour_bin_h, "train_days": [train.start, train.stop - 1],
                                          "test_days": [test.start, test.stop - 1]},
-            "worlds": worlds, "gain": gains, "sequence_gap": gap, "held_out": held_rates,
+            "worlds": worlds, "gain": gains, "sequence_gap": gap,
+            "yesterday_gap": None if None in yday else round(float(yday[0]) - float(yday[1]), 1),
+            "held_out": held_rates,
             "held_out_gap": None if None in timed else round(float(timed[0]) - float(timed[1]), 1)}
 
 
@@ -319,11 +332,12 @@ def _gain(row: Mapping[str, Any] | None) -> float | None:
 def format_ceiling(rep: Mapping[str, Any]) -> str:
     """Plain-text table: one line per world and stratum (Top-1 %, episodes)."""
     lines = [f"paired-world ceiling over {', '.join(rep['scenes'])} (N1-N4, every split; reads private truth)",
-             f"{'world':8s} {'stratum':10s} {'n':>6s} {'last_seen':>9s} {'clock_table':>11s} {'next_state':>10s}"]
+             f"{'world':8s} {'stratum':10s} {'n':>6s} {'last_seen':>9s} {'clock_table':>11s} {'next_state':>10s} "
+             f"{'yesterday':>9s}"]
     for v, strata in rep["worlds"].items():
         for s, row in strata.items():
             cells = [f"{row.get(k):>{w}}" if row.get(k) is not None else f"{'-':>{w}}"
-                     for k, w in (("last_seen", 9), ("clock_table", 11), ("next_state", 10))]
+                     for k, w in (("last_seen", 9), ("clock_table", 11), ("next_state", 10), ("yesterday", 9))]
             lines.append(f"{v:8s} {s:10s} {row['n']:>6d} " + " ".join(cells))
     g = rep["gain"]
     lines.append("gain of the clock table over Last Seen (points): "
@@ -331,6 +345,9 @@ def format_ceiling(rep: Mapping[str, Any]) -> str:
     gap = rep.get("sequence_gap")
     lines.append("sequence gap (next_state on changed episodes, routine - random): "
                  + (f"{gap:+.1f} points" if gap is not None else "-"))
+    yg = rep.get("yesterday_gap")
+    lines.append("day-to-day gap (yesterday on changed episodes, routine - random): "
+                 + (f"{yg:+.1f} points" if yg is not None else "-"))
     held = rep.get("held_out")
     if held:
         days = rep["params"]

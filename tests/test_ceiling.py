@@ -40,6 +40,8 @@ def test_clock_table_knows_the_daily_cycle_that_last_seen_misses():
     assert out["all"]["last_seen"] == 0
     assert out["all"]["clock_table"] == 10
     assert out["changed"]["next_state"] == 10  # after the shelf comes the table
+    # the same clock time a day earlier was the table too, except on day 0 (no yesterday)
+    assert out["changed"]["yesterday"] == 9
 
 
 def test_held_out_changes_credit_the_clock_only_where_the_hour_names_the_place():
@@ -92,6 +94,8 @@ def test_ceiling_of_a_real_build_scores_every_navigation_episode():
             assert all(0.0 <= x <= 100.0 for k, x in row.items() if k != "n" and x is not None)
     seq = [rep["worlds"][v]["changed"]["next_state"] for v in ("routine", "random")]
     assert rep["sequence_gap"] == pytest.approx(seq[0] - seq[1], abs=0.051)
+    yday = [rep["worlds"][v]["changed"]["yesterday"] for v in ("routine", "random")]
+    assert rep["yesterday_gap"] == pytest.approx(yday[0] - yday[1], abs=0.051)
     # the static world has no events: the clock table can only repeat the last sighting
     assert rep["gain"]["static"] == 0.0
     # held out: only the moving worlds, every changed grid time counted once per stratum
