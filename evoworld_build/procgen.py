@@ -919,6 +919,8 @@ def _furnish(room: Room, st: _RoomState, program: list[str], rng: np.random.Gene
         for _ in range(attempts):
             prop = _propose(ftype, st, rng, P)
             if prop is None:
+                if required:  # e.g. this table model and its chairs leave no middle: draw another
+                    continue
                 break
             group, anchor, parent = prop
             fit = _fits(st, group, anchor, parent, P)

@@ -211,6 +211,23 @@ def test_furniture_fits_room_function_and_does_not_overlap(house):
     assert {"bed", "counter", "fridge", "toilet", "sink", "couch", "table", "shelves"} <= cats
 
 
+def test_every_catalog_house_has_each_rooms_required_furniture():
+    """A required item whose model left no room (a dining table with its chairs) used to end
+    the placement loop without the retry: 13 of the 64 houses had a dining room without a table."""
+    from evoworld_build import catalog
+
+    missing = []
+    for e in catalog.load_catalog():
+        if e.source != "procedural":
+            continue
+        spec = procgen.generate_house(e.scene_id, e.seed, e.program)
+        for room in spec.rooms:
+            have = {p.model.ftype.removeprefix("single_") for p in spec.placements if p.region_id == room.region_id}
+            missing += [(e.scene_id, room.region_id, t) for t in PARAMS["room_furniture"][room.kind]["required"]
+                        if t not in have]
+    assert missing == []
+
+
 def test_floor_stays_navigable_for_the_agent(house):
     spec, _, sc = house
     rep = sc.metadata["generator"]["nav_check"]
