@@ -154,7 +154,8 @@ def release_group(ctx: click.Context, version: str | None, out: Path | None, sce
     public_dir, _ = release.folder_names(out, version)
     staging = staging or out / f".staging-{public_dir.name}"
     start = time.perf_counter()
-    with release.release_lock(out, public_dir):  # one run per release folder at a time
+    # one run per release folder, and per staging folder, at a time
+    with release.release_lock(out, public_dir), release.staging_lock(staging):
         bar, on_progress, on_done, on_step = _progress_bar(scene_ids)
         try:
             builds, failed, outcomes = executors.build_scenes(

@@ -68,18 +68,31 @@ def release_lock(out: Path, public_dir: Path) -> Iterator[Path]:
     """Hold ``<out>/.<release name>.lock`` for one run: a second run of the same release into
     the same folder stops at once instead of writing the same staging and partial folders.
     The lock is the operating system's (``flock``), so a killed run leaves none behind."""
+    with _flock(Path(out) / f".{public_dir.name}.lock", "another run is writing this release",
+                "wait for that run to finish (its staging folder resumes if it is stopped)") as path:
+        yield path
+
+
+@contextlib.contextmanager
+def staging_lock(staging: Path) -> Iterator[Path]:
+    """Hold ``<parent>/.<staging name>.lock``: two releases (other versions or folders) given
+    the same ``--staging`` would build into and delete each other's scenes."""
+    with _flock(Path(staging).parent / f".{Path(staging).name}.lock", "another run is using this staging folder",
+                "wait for that run, or give this one its own --staging") as path:
+        yield path
+
+
+@contextlib.contextmanager
+def _flock(path: Path, what: str, fix: str) -> Iterator[Path]:
     import fcntl
 
-    path = Path(out) / f".{public_dir.name}.lock"
     path.parent.mkdir(parents=True, exist_ok=True)
     with open(path, "a", encoding="utf-8") as fh:
         try:
             fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
-            msg = describe("another run is writing this release", file=path, expected="no other run",
-                           found="the lock is held", fix="wait for that run to finish (its staging folder "
-                           "resumes if it is stopped)")
-            raise UsageError(msg) from None
+            raise UsageError(describe(what, file=path, expected="no other run", found="the lock is held",
+                                      fix=fix)) from None
         try:
             yield path
         finally:

@@ -54,6 +54,25 @@ def test_a_second_run_of_the_same_release_stops_at_the_lock(tmp_path):
         pass
 
 
+def test_two_releases_sharing_one_staging_folder_do_not_run_together(tmp_path):
+    from click.testing import CliRunner
+
+    from evoworld_build.cli_release import release_group
+
+    seed = tmp_path / "seed.txt"
+    seed.write_text(str(rf.TEST_SEED))
+    staging = tmp_path / "shared-staging"
+    with release.staging_lock(staging) as lock:  # version 0.1.0 is building into it
+        res = CliRunner().invoke(release_group, ["--version", "0.2.0", "--out", str(tmp_path / "out"),
+                                                 "--seed-file", str(seed), "--staging", str(staging)])
+        assert res.exit_code != 0 and "another run is using this staging folder" in str(res.exception or res.output)
+        assert str(lock) in str(res.exception or res.output)
+        assert not staging.exists()
+    assert not lock.exists()
+    with release.staging_lock(staging):
+        pass
+
+
 def test_citations_cover_every_adapter():
     cites = release.citations()
     assert set(cites) == {"aras", "casas", "hd_epic", "homer", "opportunity", "parahome"}
