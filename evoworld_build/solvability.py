@@ -714,6 +714,7 @@ def validate(build_dir: str | Path, out_dir: str | Path, *, split: str = "test",
              oracle_limit: int | None = None, oracle_split_limits: Mapping[str, int | None] | None = None,
              methods: Sequence[str] | None = None, agents: bool = True,
              predictions: bool = True, with_reference: bool = True, time_limit_s: float | None = None,
+             on_gate: Callable[[dict[str, Any]], None] | None = None,
              echo: Callable[[str], None] = lambda s: None) -> dict[str, Any]:
     """The solvability gate, the scores and the tables; writes ``out_dir/solvability.{json,md}``.
 
@@ -727,6 +728,9 @@ def validate(build_dir: str | Path, out_dir: str | Path, *, split: str = "test",
     oracle_limit : oracle on a paired sample per protocol instead of every episode.
     oracle_split_limits : per-split override of ``oracle_limit`` (None: every episode).
     methods : names of the methods to run (default: all available).
+    on_gate : called with the gate result before anything else reads the build's episodes
+        (build-scene takes its invalid simulator episodes out there, so the scores and tables
+        cover the retained episodes only).
     Returns the report; ``report["gate"]["passed"]`` says whether the oracle solved every
     episode it ran on.
     """
@@ -742,6 +746,8 @@ def validate(build_dir: str | Path, out_dir: str | Path, *, split: str = "test",
     gate = oracle_gate(build_dir, list(oracle_splits or evaluator.SPLITS), root_seed=seed, p=p, task=task,
                        limit=oracle_limit, split_limits=oracle_split_limits, log_dir=out / "runs" / "gate")
     echo(f"  solved {gate['solved']} of {gate['episodes']} in {gate['seconds']} s")
+    if on_gate is not None:
+        on_gate(gate)
     report: dict[str, Any] = {"build": str(build_dir), "split": split, "gate": gate,
                               "reference_available": reference_available(), "methods": [], "tables": {}}
     models: dict[str, Path] = {}
@@ -813,15 +819,19 @@ def build_report_section(scene_dir: str | Path, *, root_seed: int, split: str = 
                  *(f"planner_{n}" for n in PLANNER_PRIORS)}
     chosen = [m for m in methods if m in have]
     sample = gate_sample_default() if limit is None else limit
+    removed: dict[str, int] = {}
     rep = validate(scene_dir, out, split=split, limit=sample, root_seed=root_seed,
                    oracle_split_limits={s: (None if s in oracle_splits else sample) for s in evaluator.SPLITS},
                    methods=chosen,
                    with_reference="reference" in chosen or any(m.startswith("reference_") for m in chosen),
-                   echo=echo)
+                   on_gate=lambda gate: removed.update(exclude_unsolvable(scene_dir, gate) or {}), echo=echo)
     g = rep["gate"]
+    gate_row = {"passed": g["passed"], "solved": g["solved"], "episodes": g["episodes"], "scope": _scope(g),
+                "families": g["families"], "failures": len(g["failures"]), "oracle": ORACLE_LABEL}
+    if removed:  # the gate passes on what the build retains
+        gate_row.update(passed=True, episodes=g["episodes"] - removed["unsolvable_removed"], **removed)
     section: dict[str, Any] = {
-        "gate": {"passed": g["passed"], "solved": g["solved"], "episodes": g["episodes"], "scope": _scope(g),
-                 "families": g["families"], "failures": len(g["failures"]), "oracle": ORACLE_LABEL},
+        "gate": gate_row,
         "reference_available": rep["reference_available"], "reference_share_solved": rep.get("reference_share_solved"),
         "sample": rep.get("sample"), "paired_worlds": rep["tables"].get("paired_worlds", {}).get("rows", []),
         "paired_gains": rep["tables"].get("paired_gains", {}),
@@ -836,26 +846,22 @@ def build_report_section(scene_dir: str | Path, *, root_seed: int, split: str = 
     return _jsonable(section)
 
 
-def exclude_unsolvable(scene_dir: str | Path, section: dict[str, Any]) -> int:
-    """Take a build's invalid simulator episodes out, as a release does; returns episodes removed.
+def exclude_unsolvable(scene_dir: str | Path, gate: Mapping[str, Any]) -> dict[str, int] | None:
+    """Take a build's invalid simulator episodes out, as a release does.
 
     When the gate's unsolved episodes are at most ``oracle_unsolvable_max_share`` of those it
-    checked, their pair groups are dropped from the published shards (public and private).
-    The section then records them, and its gate passes on what the build retains. Otherwise
-    nothing changes, and :func:`require_build_section` fails the build.
+    checked, their pair groups are dropped from the published shards (public and private);
+    returns ``{"unsolvable_removed", "episodes_removed"}``, or ``{}`` when the gate passed.
+    Otherwise nothing changes and it returns None: :func:`require_build_section` fails the build.
     """
     from . import release
 
-    g = section["gate"]
-    full = load_report(section["report"])["gate"]
-    bad = release.unsolvable_to_exclude(full, float(release.release_params()["oracle_unsolvable_max_share"]))
+    bad = release.unsolvable_to_exclude(gate, float(release.release_params()["oracle_unsolvable_max_share"]))
     if not bad:
-        return 0
+        return None if bad is None else {}
     excluded = release.unsolvable_exclusions([Path(scene_dir)], set(bad))
     release.drop_episodes(Path(scene_dir), set(excluded))
-    g.update(passed=True, unsolvable_removed=len(bad), episodes_removed=len(excluded),
-             episodes=g["episodes"] - len(bad))
-    return len(excluded)
+    return {"unsolvable_removed": len(bad), "episodes_removed": len(excluded)}
 
 
 def require_build_section(section: Mapping[str, Any]) -> None:

@@ -67,6 +67,11 @@ def test_report_carries_the_solvability_gate(built):
     assert gains["gain_reference"] == "planner_last_seen"
     assert {row["method"] for row in gains["rows"]} == {"last_seen", "reference"}
     assert "routine - random" in first.output
+    # the agents ran after the gate's exclusions: every scored episode is a published one
+    published = {e for t in _tables(scene_out, "private").values() for e in t["episode_id"].to_pylist()}
+    for log in (scene_out / "solvability" / "runs" / "test").glob("*/episodes.jsonl"):
+        scored = {json.loads(line)["episode_id"] for line in log.read_text().splitlines()}
+        assert scored and scored <= published, (log, len(scored - published))
 
 
 def test_rerun_is_all_cache_hits(built):

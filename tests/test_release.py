@@ -335,7 +335,7 @@ def test_release_gate_excludes_a_few_unsolvable_episodes_and_fails_on_many():
 
 def test_build_drops_the_pair_groups_of_unsolvable_episodes(tmp_path):
     """build-scene's gate: a few unsolvable episodes leave the published shards with their
-    pair groups (public and private alike) and the gate passes on what is retained."""
+    pair groups (public and private alike)."""
     from evoworld_build import parquet_io, solvability
     from tests.evaluation_fixtures import built_scene
 
@@ -346,12 +346,8 @@ def test_build_drops_the_pair_groups_of_unsolvable_episodes(tmp_path):
     bad = rows[0]["episode_id"]
     group = {r["episode_id"] for r in rows if r["pair_group_id"] == rows[0]["pair_group_id"]}
     before = {t: sum(pq.read_metadata(p).num_rows for p in (scene / t).rglob("*.parquet")) for t in ("public", "private")}
-    parquet_io.atomic_write_json(tmp_path / "report.json", {"gate": {
-        "passed": False, "episodes": 100, "failures": [{"episode_id": bad}]}})
-    section = {"gate": {"passed": False, "solved": 99, "episodes": 100}, "report": str(tmp_path / "report.json")}
-    assert solvability.exclude_unsolvable(scene, section) == 3
-    assert section["gate"]["passed"] and section["gate"]["episodes"] == 99
-    assert (section["gate"]["unsolvable_removed"], section["gate"]["episodes_removed"]) == (1, 3)
+    gate = {"passed": False, "episodes": 100, "failures": [{"episode_id": bad}]}
+    assert solvability.exclude_unsolvable(scene, gate) == {"unsolvable_removed": 1, "episodes_removed": 3}
     after = {t: sum(pq.read_metadata(p).num_rows for p in (scene / t).rglob("*.parquet")) for t in ("public", "private")}
     assert before["public"] - after["public"] == 3 == before["private"] - after["private"]
     for tree in ("public", "private"):
@@ -360,8 +356,7 @@ def test_build_drops_the_pair_groups_of_unsolvable_episodes(tmp_path):
         assert not left & group
     # the stamped schema metadata survives the rewrite
     assert parquet_io.read_table(n1, schema="episode_public").num_rows == len(rows) - 3
-    # too many failures: nothing is dropped and the gate stays failed
-    parquet_io.atomic_write_json(tmp_path / "report.json", {"gate": {
-        "passed": False, "episodes": 100, "failures": [{"episode_id": f"ep_{i}"} for i in range(5)]}})
-    section = {"gate": {"passed": False, "solved": 95, "episodes": 100}, "report": str(tmp_path / "report.json")}
-    assert solvability.exclude_unsolvable(scene, section) == 0 and not section["gate"]["passed"]
+    # too many failures: nothing is dropped (the build then fails), and a passed gate drops nothing
+    many = {"passed": False, "episodes": 100, "failures": [{"episode_id": f"ep_{i}"} for i in range(5)]}
+    assert solvability.exclude_unsolvable(scene, many) is None
+    assert solvability.exclude_unsolvable(scene, {"passed": True, "episodes": 100, "failures": []}) == {}

@@ -276,6 +276,33 @@ def test_gate_on_every_retained_episode(scene, seed, tmp_path):
     assert again["episodes"] <= gate["episodes"] - len(bad)
 
 
+def test_scores_and_tables_cover_only_the_episodes_the_gate_leaves(scene, seed, tmp_path):
+    """build-scene takes the gate's invalid simulator episodes out before the agents run
+    (validate's on_gate hook), so no score or table counts an episode the build drops."""
+    import shutil
+
+    kept = tmp_path / scene.name
+    shutil.copytree(scene, kept, ignore=lambda d, names: ["stages"] if Path(d) == scene else [])
+    (kept / "stages").symlink_to(scene / "stages")
+    eps = evaluator.load_episodes(kept, "test", ("N1",), with_history=False)
+    first = solvability.paired_sample(eps.public, 3)  # the sample an unchanged build would score
+    dropped = set(release.unsolvable_exclusions([kept], {first[0]["episode_id"]}))
+    seen = []
+
+    def exclude(gate):
+        seen.append(gate["episodes"])
+        release.drop_episodes(kept, dropped)
+
+    rep = solvability.validate(kept, tmp_path / "out", split="test", limit=3, root_seed=seed,
+                               oracle_split_limits={s: 2 for s in evaluator.SPLITS}, methods=["last_seen"],
+                               predictions=False, with_reference=False, on_gate=exclude)
+    assert seen and rep["gate"]["episodes"] == seen[0]
+    ran = [json.loads(line)["episode_id"] for line in
+           (tmp_path / "out" / "runs" / "test" / "last_seen" / "episodes.jsonl").read_text().splitlines()]
+    assert ran and not dropped & set(ran)
+    assert rep["sample"]["by_protocol"]["N1"] == len([r for r in first if r["task_type"] == "N1"])
+
+
 def test_baseline_agent_speaks_the_protocol(scene, tmp_path):
     """agents/baseline.py through the evaluator's own `evaluate_agent` (subprocess, scrubbed env)."""
     from evoworld_build import predictors
