@@ -19,11 +19,11 @@ it is scored against the episode's true state:
   frequent next placed state after ``s_last`` in the world's events: what knowing the
   sequence, but not the time, names.
 - ``yesterday``: changed episodes only. The true state at the same clock time one day before
-  the query: how far the world repeats itself from day to day. The paper's reference code
-  builds each history from sweeps at ``q - 3 d`` and ``q - 1 d``, so this is what its
-  routine worlds (one move a day at fixed hours) hand a belief. ``yesterday_gap`` is its
-  routine minus random: +2.5 points on the default house's dev seed (26.9% against 24.4%),
-  so these worlds hardly repeat themselves.
+  the query: how far the world repeats itself from day to day (a household that uses the
+  same mug at the same meal every day). ``yesterday_gap`` is its routine minus random: +2.5
+  points on the default house's dev seed (26.9% against 24.4%), so these worlds hardly
+  repeat themselves. (The paper's code does not repeat days either: its routine world is a
+  cyclic tour, one move a day at fixed hours, which ``next_state`` and the clock table see.)
 
 The clock table is fitted in-sample, so in a random world it also scores by remembering that
 world's own days. The held-out section (:func:`held_out_changes`) does not: it fits on the
