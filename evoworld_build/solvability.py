@@ -1105,7 +1105,3 @@ def card_section(report: Mapping[str, Any]) -> list[str]:
                          f"{_f(r['nll'], 4)} |")
         lines.append("")
     return lines
-
-
-def load_report(path: str | Path) -> dict[str, Any]:
-    return parquet_io.read_json(Path(path))
