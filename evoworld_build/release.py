@@ -87,17 +87,34 @@ def _flock(path: Path, what: str, fix: str) -> Iterator[Path]:
     import fcntl
 
     path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "a", encoding="utf-8") as fh:
+    while True:
+        fh = open(path, "a", encoding="utf-8")  # noqa: SIM115 (closed below on every path)
         try:
             fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
+            fh.close()
             raise UsageError(describe(what, file=path, expected="no other run", found="the lock is held",
                                       fix=fix)) from None
-        try:
-            yield path
-        finally:
-            path.unlink(missing_ok=True)
-            fcntl.flock(fh, fcntl.LOCK_UN)
+        # The holder before us unlinks the file as it ends: if we opened it just before that,
+        # our lock is on a removed file while a third run locks a new one at the same path.
+        if _names_same_file(path, fh.fileno()):
+            break
+        fh.close()
+    try:
+        yield path
+    finally:
+        path.unlink(missing_ok=True)
+        fcntl.flock(fh, fcntl.LOCK_UN)
+        fh.close()
+
+
+def _names_same_file(path: Path, fd: int) -> bool:
+    try:
+        on_disk = os.stat(path)
+    except FileNotFoundError:
+        return False
+    held = os.fstat(fd)
+    return (on_disk.st_dev, on_disk.st_ino) == (held.st_dev, held.st_ino)
 
 
 def folder_names(out: Path, version: str) -> tuple[Path, Path]:

@@ -73,6 +73,36 @@ def test_two_releases_sharing_one_staging_folder_do_not_run_together(tmp_path):
         pass
 
 
+def test_a_lock_taken_on_a_file_its_holder_just_removed_is_retaken_at_the_path(tmp_path, monkeypatch):
+    # Run B opens the lock file, run A ends (unlinks it and unlocks), run C creates and locks a
+    # new file at the same path, then B's flock succeeds on the removed file. B must see that
+    # the path no longer names its file, reopen it, and stop at C's lock.
+    import fcntl
+
+    path = tmp_path / ".release.lock"
+    path.write_text("")
+    real_flock = fcntl.flock
+    third: list = []
+
+    def flock_after_a_ends(fh, op):
+        if not third:
+            path.unlink()
+            third.append(open(path, "a"))  # noqa: SIM115
+            real_flock(third[0], fcntl.LOCK_EX | fcntl.LOCK_NB)
+        return real_flock(fh, op)
+
+    monkeypatch.setattr(fcntl, "flock", flock_after_a_ends)
+    with pytest.raises(UsageError, match="the lock is held"):
+        with release._flock(path, "another run is writing this release", "wait"):
+            pass
+    monkeypatch.setattr(fcntl, "flock", real_flock)
+    real_flock(third[0], fcntl.LOCK_UN)
+    third[0].close()
+    with release._flock(path, "another run is writing this release", "wait"):  # free again
+        assert path.exists()
+    assert not path.exists()
+
+
 def test_citations_cover_every_adapter():
     cites = release.citations()
     assert set(cites) == {"aras", "casas", "hd_epic", "homer", "opportunity", "parahome"}
