@@ -2,6 +2,8 @@
 
 - ``future_timestamps``: a history row referenced by an episode lies after its query time.
 - ``private_columns``: a public file holds a column that is not a public column of its schema.
+- ``analysis_labels_train_only``: a training label (an ``analysis`` column) holds a value in
+  a val or test file.
 - ``private_values``: a private value (the episode's ``current_state`` outside
   ``candidate_states``, a world id, a slot id) occurs in public data.
 - ``answer_correlation``: an adversary fits simple predictors on public structure (row index
@@ -104,7 +106,9 @@ def private_columns(inp: AuditInputs) -> list[dict[str, Any]]:
         schema = "observation" if f.kind == "history" else "episode_public"
         vis = schemas.visibility(schema)
         names = pq.read_schema(f.path).names
-        bad = [c for c in names if vis.get(c) != "public"]
+        # Analysis columns (training labels) may sit in public files; analysis_labels_train_only
+        # checks that they hold values in the train split only.
+        bad = [c for c in names if vis.get(c) not in ("public", "analysis")]
         if bad:
             why = ", ".join(f"{c} ({vis.get(c, 'not in schema ' + schema)})" for c in bad)
             bad_files[f.rel] = f"{f.rel} holds non-public columns: {why}"
@@ -125,6 +129,34 @@ def private_columns(inp: AuditInputs) -> list[dict[str, Any]]:
         for i in sorted(by_episode):
             failures.setdefault(eids[i], bad_files[sorted(by_episode[i])[0]])
     return broadcast(FAMILY, "private_columns", inp.episode_ids, failures, summary)
+
+
+def analysis_labels_train_only(inp: AuditInputs) -> list[dict[str, Any]]:
+    """Training labels (``analysis`` columns of episode files) hold values in train files only:
+    a val or test label is a true state the agent's robot never observed (a test label is the
+    answer itself)."""
+    vis = schemas.visibility("episode_public")
+    summary, failures = [], {}
+    for f in inp.files:
+        if f.kind != "episodes" or f.path.suffix != ".parquet":
+            continue
+        t = inp.raw_table(f)
+        cols = [c for c in t.column_names if vis.get(c) == "analysis"]
+        filled = {c: t.num_rows - t.column(c).null_count for c in cols}
+        bad = {c: n for c, n in filled.items() if n and f.split != "train"}
+        detail = (f"{f.rel} ({f.split}): labels in {', '.join(f'{c} ({n} rows)' for c, n in sorted(bad.items()))}"
+                  if bad else f"{f.rel} ({f.split}): " + ("labels allowed (train)" if f.split == "train"
+                                                          else "no labels"))
+        summary.append(row(FAMILY, "analysis_labels_train_only", not bad, value=sum(bad.values()), threshold=0,
+                           detail=detail))
+        if bad:
+            ids = t.column("episode_id").to_pylist()
+            mask = np.zeros(t.num_rows, dtype=bool)
+            for c in bad:
+                mask |= t.column(c).is_valid().to_numpy(zero_copy_only=False)
+            for i in np.flatnonzero(mask):
+                failures[ids[i]] = f"{f.rel}: a {f.split} episode carries a training label"
+    return broadcast(FAMILY, "analysis_labels_train_only", inp.episode_ids, failures, summary)
 
 
 def _private_tokens(inp: AuditInputs) -> set[str]:
@@ -1054,6 +1086,7 @@ CHECKS = (
     Check("future_timestamps", FAMILY, True, future_timestamps),
     Check("private_columns", FAMILY, True, private_columns),
     Check("private_values", FAMILY, True, private_values),
+    Check("analysis_labels_train_only", FAMILY, True, analysis_labels_train_only),
     Check("answer_correlation", FAMILY, True, answer_correlation, True),
     Check("ids_not_public_derivable", FAMILY, True, ids_not_public_derivable),
     Check("cross_split_duplicates", FAMILY, True, cross_split_duplicates),

@@ -344,6 +344,28 @@ def pseudo_queries(episodes: Sequence[Mapping[str, Any]], history: Mapping[str, 
     return out
 
 
+def labelled_queries(episodes: Sequence[Mapping[str, Any]], history: Mapping[str, Mapping[str, Any]]
+                     ) -> list[PseudoQuery]:
+    """One query per labelled episode (train): its public history before the query time and
+    its training label ``label_state``. Unlike sightings, these sit at the hours queries are
+    asked, where patrols may not look. Once per (query, history): the protocols of one
+    query in one world share both."""
+    out: list[PseudoQuery] = []
+    done: set[tuple[str, tuple[str, ...]]] = set()
+    for ep in sorted(episodes, key=lambda e: str(e["episode_id"])):
+        label = ep.get("label_state")
+        ids = tuple(ep.get("history_evidence_ids") or ())
+        key = (str(ep["query_id"]), ids)
+        if label is None or not ep.get("object_id") or key in done:
+            continue
+        done.add(key)
+        t = float(ep["query_time"])
+        rows = [r for r in _sorted_rows((history[e] for e in ids if e in history), t) if float(r["t"]) < t]
+        out.append(PseudoQuery(str(ep["object_id"]), str(ep["target_category"]), list(ep["candidate_states"]), t,
+                               str(label), rows, str(ep["episode_id"])))
+    return out
+
+
 def sightings(rows: Sequence[Mapping[str, Any]], states: set[str]) -> list[tuple[float, str]]:
     return [(float(r["t"]), str(r["state_id"])) for r in rows if r["outcome"] == "seen" and r["state_id"] in states]
 
@@ -800,7 +822,9 @@ def read_public_split(build_dir: str | Path, split: str,
     from . import parquet_io, schemas
 
     obs_cols = [c for c in schemas.columns_with("observation", "public")]
-    ep_cols = set(schemas.columns_with("episode_public", "public"))
+    # Public columns plus the training labels (analysis columns: values in train only).
+    ep_cols = set(schemas.columns_with("episode_public", "public")) | set(
+        schemas.columns_with("episode_public", "analysis"))
     episodes: list[dict[str, Any]] = []
     history: dict[str, dict[str, Any]] = {}
     for sd in public_scene_dirs(build_dir, scene_id):
@@ -919,7 +943,9 @@ def fit_from_build(build_dir: str | Path, scene_id: str | None = None) -> Belief
                        expected="public/train/<family>/part-*.parquet and public/train/history", found="none")
         raise UsageError(msg)
     gap = float(p["min_pseudo_query_gap_s"])
-    tr_q = pseudo_queries(train_eps, train_hist, gap)
+    # Sightings in the history, plus the train split's labelled queries (val has no labels).
+    labelled = labelled_queries(train_eps, train_hist)
+    tr_q = labelled + pseudo_queries(train_eps, train_hist, gap)
     va_q = pseudo_queries(val_eps, val_hist, gap)
     geometry = StateGeometry.fit([*train_hist.values(), *val_hist.values()], float(p["sufficient_coverage"]))
     mob_bins = p["mobility_bins"]
@@ -983,7 +1009,8 @@ def fit_from_build(build_dir: str | Path, scene_id: str | None = None) -> Belief
     meta = {"splits": {"fit": "train", "select": "val", "calibrate": "val"},
             "scenes": [sd.name for sd in public_scene_dirs(build_dir, scene_id)],
             "train_episodes": len(train_eps), "val_episodes": len(val_eps),
-            "train_pseudo_queries": len(tr_q), "val_pseudo_queries": len(va_q),
+            "train_pseudo_queries": len(tr_q), "train_labelled_queries": len(labelled),
+            "val_pseudo_queries": len(va_q),
             "calibration_examples": len(cal_ex), "calibration_detected": int(sum(y for _, _, y in cal_ex)),
             "selected": {"hour_bins": n_hours, "rho_smoothing": persistence.a, "sigma_h": relocation.sigma_h,
                          "weights": dict(zip(COMPONENTS, relocation.weights, strict=True))},

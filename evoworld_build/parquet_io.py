@@ -113,8 +113,18 @@ def read_json(path: str | os.PathLike, *, schema: str | None = None) -> Any:
     return doc
 
 
-def check_visibility(table: pa.Table, schema: str, tree: str, *, where: str) -> None:
-    """Refuse columns whose visibility is not allowed in ``tree`` (names the column)."""
+#: The one split whose public files may hold training labels, and the one schema whose
+#: ``analysis`` columns are training labels (elsewhere they are build-side analysis).
+LABELLED_SPLIT = "train"
+LABEL_SCHEMA = "episode_public"
+
+
+def check_visibility(table: pa.Table, schema: str, tree: str, *, where: str, split: str | None = None) -> None:
+    """Refuse columns whose visibility is not allowed in ``tree`` (names the column).
+
+    A public episode file may carry an ``analysis`` column (a training label) when it is all
+    null, or when it belongs to the train split: ``split`` names the split of the file.
+    """
     if tree not in TREES:
         msg = f"unknown tree '{tree}' for {where}; expected one of {sorted(TREES)}"
         raise SchemaError(msg)
@@ -125,6 +135,15 @@ def check_visibility(table: pa.Table, schema: str, tree: str, *, where: str) -> 
             msg = describe("column not in schema", file=where, field=col,
                            expected=f"a property of schema '{schema}'", found=col)
             raise SchemaError(msg)
+        if tree == "public" and v == "analysis" and schema == LABEL_SCHEMA:
+            if split != LABELLED_SPLIT and table.column(col).null_count != table.num_rows:
+                msg = describe(f"refusing to write training labels to a public {split or 'unsplit'} file",
+                               file=where, field=col, expected=f"values only in {LABELLED_SPLIT} files",
+                               found=f"{table.num_rows - table.column(col).null_count} labelled rows",
+                               fix="null the column outside the train split (the answers of val and test "
+                                   "are private)")
+                raise VisibilityError(msg)
+            continue
         if v not in TREES[tree]:
             msg = describe(f"refusing to write a {v} column to the {tree} tree", file=where,
                            field=col, expected=f"only {sorted(TREES[tree])} columns",
@@ -133,14 +152,15 @@ def check_visibility(table: pa.Table, schema: str, tree: str, *, where: str) -> 
 
 
 def write_table(table: pa.Table, path: str | os.PathLike, *, schema: str, tree: str,
-                config_hash: str = "", extra: dict[str, str] | None = None) -> Path:
+                config_hash: str = "", extra: dict[str, str] | None = None, split: str | None = None) -> Path:
     """Write ``table`` (conformed to ``schema``) as Parquet, atomically, with stamped metadata.
 
     For the public tree, pass a table holding only public columns: private columns are
-    refused, not silently dropped, so a caller's mistake is loud.
+    refused, not silently dropped, so a caller's mistake is loud. ``split`` is the split the
+    file belongs to (training labels are allowed in train files only).
     """
     where = str(path)
-    check_visibility(table, schema, tree, where=where)
+    check_visibility(table, schema, tree, where=where, split=split)
     full = schemas.arrow_schema(schema)
     expected = pa.schema([full.field(c) for c in full.names if c in table.column_names])
     try:

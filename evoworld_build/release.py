@@ -19,8 +19,8 @@ worlds,patrol}`` (what the validity audits and the evaluator replay), ``audit/``
 per-episode audit manifest).
 
 Every release file carries the canary string (Parquet: file metadata; text: a line or key;
-PNG: a text chunk). Public rows are in a permutation keyed by the root seed. The test split's
-analysis labels are nulled (:func:`null_analysis_labels`). Episodes failing a blocking
+PNG: a text chunk). Public rows are in a permutation keyed by the root seed. Training labels
+(``analysis`` columns) keep their values in the train split only (:func:`null_analysis_labels`). Episodes failing a blocking
 per-episode audit are excluded with their whole pair group before writing; the exclusion is
 recorded in the audit manifest (``action``) and counted in the summary.
 
@@ -167,7 +167,7 @@ RELEASE_ROW_CHECKS = ("query_time_cutoff", "history_is_last_k", "positive_observ
 RELEASE_WIDE_CHECKS = {"answer_correlation": (("episode_id", "query_id", "pair_group_id", "candidate_states"),
                                               ("episode_id", "world_variant", "mobility", "transition_class",
                                                "current_state"))}
-RELEASE_FILE_CHECKS = ("private_columns", "seed_in_public_files", "public_file_schema")
+RELEASE_FILE_CHECKS = ("private_columns", "analysis_labels_train_only", "seed_in_public_files", "public_file_schema")
 
 
 @dataclass
@@ -230,8 +230,9 @@ def read_scene_tables(sb: SceneBuild) -> dict[str, dict[tuple[str, str], pa.Tabl
 
 
 def null_analysis_labels(table: pa.Table, schema: str, split: str) -> pa.Table:
-    """The test split carries no analysis labels: null every ``analysis`` column."""
-    if split != "test":
+    """Only the train split carries analysis labels (training labels): elsewhere null every
+    ``analysis`` column (builds write none there; this holds for any input)."""
+    if split == parquet_io.LABELLED_SPLIT:
         return table
     vis = schemas.visibility(schema)
     for i, name in enumerate(table.column_names):
@@ -258,7 +259,7 @@ def _write_config(folder: Path, config_name: str, split: str, table: pa.Table, *
         part = table.slice(i * rows, rows)
         paths.append(parquet_io.write_table(part, folder / "data" / config_name / shard_name(split, i, n),
                                             schema=schema, tree=tree, config_hash=config_hash,
-                                            extra=_meta(version)))
+                                            extra=_meta(version), split=split))
     return paths
 
 
@@ -330,7 +331,7 @@ class ShardStream:
         if table.num_rows == 0:
             return
         where = str(self.root / self._rel(self._i))
-        parquet_io.check_visibility(table, self.schema, self.tree, where=where)
+        parquet_io.check_visibility(table, self.schema, self.tree, where=where, split=self.split)
         full = schemas.arrow_schema(self.schema)
         expected = pa.schema([full.field(c) for c in full.names if c in table.column_names])
         try:
@@ -647,12 +648,14 @@ def dataset_card(version: str, sizes: dict[str, dict[str, int]], sources: dict[s
              "configs": configs, "dataset_info": info}
     lines = ["---", _yaml(front).rstrip(), "---", "",
              f"# {p['pretty_name']} {version}", "",
-             f"Canary: `{canary()}`. Do not train on this dataset; if you find this string in a model's "
-             "training data, the benchmark is contaminated.", "",
+             f"Canary: `{canary()}`. Keep this dataset out of web training corpora; if you find this string "
+             "in a model's training data, the benchmark is contaminated.", "",
              "Object search in homes that change while the robot is away: each episode gives a target, a "
              "query time, candidate states, a start pose, budgets and the robot's causal observation history "
              "up to the query. Answers (true state, goal viewpoints, hidden regime) are kept by the private "
-             "evaluator.", "",
+             "evaluator. Train episodes carry a training label, `label_state` (the candidate state holding the "
+             "target at the query time, or `unknown`); it is null in val and test. Agents in the loop are never "
+             "given it.", "",
              f"Scenes: {', '.join(scenes)}.", "",
              "## Configs and splits", "", "| config | " + " | ".join(SPLITS) + " |", "|---|" + "---|" * len(SPLITS)]
     for cfg in sorted(sizes):
@@ -761,7 +764,7 @@ def croissant(public_dir: Path, version: str, sizes: dict[str, dict[str, int]]) 
                      "sha256": sha256_file(path)})
         schema = "observation" if cfg == HISTORY else "episode_public"
         props = schemas.properties(schema)
-        cols = schemas.columns_with(schema, "public")
+        cols = schemas.columns_with(schema, "public") + schemas.columns_with(schema, "analysis")
         rs_id = rel.removesuffix(".parquet").replace("/", "_")
         record_sets.append({"@type": "cr:RecordSet", "@id": rs_id, "name": rs_id,
                             "description": f"{cfg} {path.name.split('-')[0]} rows ({schema})",

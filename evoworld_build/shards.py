@@ -43,6 +43,6 @@ def write_family(root: Path, split: str, family: str, public: pa.Table, private:
         for part, start in enumerate(range(0, max(table.num_rows, 1), ROWS_PER_PART)):
             written.append(parquet_io.write_table(
                 table.slice(start, ROWS_PER_PART), shard_path(root, tree, split, family, part),
-                schema=schema, tree=tree, config_hash=config_hash,
+                schema=schema, tree=tree, config_hash=config_hash, split=split,
                 extra={"seed_commitment": seeding.public_seed_commitment(root_seed)}))
     return written

@@ -29,6 +29,7 @@ from .metrics import first_invalidating
 from .observation import ACTIVITY
 from .queries import (
     DAY,
+    UNKNOWN,
     VARIANTS,
     HouseholdWorlds,
     Query,
@@ -425,6 +426,7 @@ def build_episodes(hw: HouseholdWorlds, index: SceneIndex, queries: list[Query],
                     "language_goal": _vln_goal(q, hw.object_row(q.object_id)["home_region"]) if family == "VLN" else None,
                     "question": eqa_question(eqa_kind, q, other, eqa_room) if family == "EQA" else None,
                     "answer_type": eqa_kind if family == "EQA" else None,
+                    "label_state": training_label(split, true_state, q.candidates),
                 })
                 priv_rows.append({
                     "episode_id": eid,
@@ -445,6 +447,17 @@ def build_episodes(hw: HouseholdWorlds, index: SceneIndex, queries: list[Query],
     public = schemas.table_from_rows("episode_public", pub_rows)
     private = schemas.table_from_rows("episode_private", priv_rows)
     return EpisodeSet(public, private, counts, _history_table(hw, history_ids), rejected)
+
+
+def training_label(split: str, true_state: str | None, candidates: list[str]) -> str | None:
+    """The public training label of an episode: train only, as the evaluator scores it.
+
+    Val stays unlabelled: its last days fall inside the test episodes' history windows,
+    so a val label would tell a test-time agent a true state its robot never observed.
+    """
+    if split != "train" or true_state is None:
+        return None
+    return true_state if true_state in candidates else UNKNOWN
 
 
 _NO_EVENTS = np.zeros(0)

@@ -63,7 +63,7 @@ def private_rows(priv: Path) -> pa.Table:
     return pa.concat_tables([pq.read_table(p) for p in sorted((priv / "data").rglob("*.parquet"))])
 
 
-# -- the six planted leaks ----------------------------------------------------------------
+# -- the planted leaks ----------------------------------------------------------------
 
 
 def plant_future_timestamp(pub: Path, priv: Path) -> str:
@@ -172,8 +172,18 @@ def plant_colliding_placement(pub: Path, priv: Path) -> str:
     return eid
 
 
+def plant_test_labels(pub: Path, priv: Path) -> str:
+    """Fill the test split's training-label column with the answers (as a careless export would)."""
+    path = shard(pub, "P", "test")
+    answers = dict(zip(*[private_rows(priv)[c].to_pylist() for c in ("episode_id", "current_state")], strict=True))
+    rewrite(path, lambda t: t.set_column(t.column_names.index("label_state"), "label_state",
+                                         pa.array([answers[e] for e in t["episode_id"].to_pylist()], pa.string())))
+    return path.relative_to(pub).as_posix()
+
+
 PLANTS = {
     "future_timestamps": plant_future_timestamp,
+    "analysis_labels_train_only": plant_test_labels,
     "private_columns": plant_private_column,
     "answer_correlation": plant_answer_correlated_id,
     "cross_split_duplicates": plant_cross_split_duplicate,

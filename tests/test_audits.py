@@ -223,6 +223,26 @@ def test_permutation_gains_equal_one_gain_per_permutation():
         assert leakage._gains_of_permutations(xi, 7, len(ys), 4, folds) == want
 
 
+def test_training_labels_outside_train_files_are_named(tmp_path):
+    import pyarrow as pa
+
+    from evoworld_build import schemas
+
+    files = []
+    for split, labels in (("train", ["a", "unknown"]), ("val", [None, None]), ("test", ["a", None])):
+        path = tmp_path / f"{split}.parquet"
+        pq.write_table(pa.table({"episode_id": [f"ep_{split}0", f"ep_{split}1"],
+                                 "label_state": pa.array(labels, pa.string())}), path)
+        files.append(inputs.PublicFile(path, path.name, "episodes", split, "P"))
+    empty = schemas.empty_table("episode_public")
+    inp = inputs.AuditInputs(root=tmp_path, layout="release", root_seed=1, public=empty,
+                             private=schemas.empty_table("episode_private"),
+                             history=schemas.empty_table("observation"), files=files, scenes={})
+    rows = {r["detail"].split(" ")[0]: r for r in leakage.analysis_labels_train_only(inp)}
+    assert rows["train.parquet"]["passed"] and rows["val.parquet"]["passed"]
+    assert not rows["test.parquet"]["passed"] and rows["test.parquet"]["value"] == 1
+
+
 def test_unknown_check_is_refused(tmp_path):
     from evoworld_build.errors import AuditError
 
@@ -298,7 +318,7 @@ def test_planted_leak_is_named(built, tmp_path, check):
 
 
 @pytest.mark.slow
-def test_full_audit_names_all_six_planted_leaks(built, tmp_path):
+def test_full_audit_names_every_planted_leak(built, tmp_path):
     pub, priv = rf.copy_release(*built, tmp_path)
     for plant in rf.PLANTS.values():
         plant(pub, priv)

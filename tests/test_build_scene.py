@@ -87,8 +87,34 @@ def test_public_tree_holds_only_public_columns(built):
     assert public
     for path, table in public.items():
         schema = json.loads(table.schema.metadata[b"evoworld"])["schema"]
-        allowed = set(schemas.columns_with(schema, "public"))
-        assert set(table.column_names) <= allowed, path
+        labels = set(schemas.columns_with(schema, "analysis"))
+        assert set(table.column_names) <= set(schemas.columns_with(schema, "public")) | labels, path
+        split = path.relative_to(scene_out / "public").parts[0]
+        for c in labels & set(table.column_names):  # training labels hold values in train only
+            assert split == "train" or table[c].null_count == table.num_rows, (path, c)
+
+
+def test_train_episodes_carry_the_label_the_evaluator_scores(built):
+    from evoworld_build import belief
+
+    scene_out, _, _ = built
+    truth = {r["episode_id"]: r["current_state"] for t in _tables(scene_out, "private").values()
+             for r in t.select(["episode_id", "current_state"]).to_pylist()}
+    n_labelled = 0
+    for path, t in _tables(scene_out, "public").items():
+        if "label_state" not in t.column_names:
+            continue
+        split = path.relative_to(scene_out / "public").parts[0]
+        for r in t.select(["episode_id", "candidate_states", "label_state"]).to_pylist():
+            want = None
+            if split == "train" and truth[r["episode_id"]] is not None:
+                want = truth[r["episode_id"]] if truth[r["episode_id"]] in r["candidate_states"] else "unknown"
+            assert r["label_state"] == want, (path, r["episode_id"])
+            n_labelled += want is not None
+    assert n_labelled > 100
+    # the reference belief learns from them (fitted on public files only)
+    eps, hist = belief.read_public_split(scene_out, "train")
+    assert len(belief.labelled_queries(eps, hist)) > 50
 
 
 def test_no_public_file_reveals_the_root_seed(built):
@@ -137,7 +163,9 @@ def test_histories_end_at_the_query(built):
 def test_paired_worlds_share_every_public_query_field(built):
     scene_out, _, _ = built
     table = pa.concat_tables(list(_tables(scene_out, "public", "N1").values()))
-    table = table.drop_columns(["episode_id", "history_evidence_ids"])
+    # per-world fields: the id, the history and the training label (not query fields)
+    table = table.drop_columns(["episode_id", "history_evidence_ids", *schemas.columns_with("episode_public",
+                                                                                          "analysis")])
     groups = {}
     for row in table.to_pylist():
         groups.setdefault(row["pair_group_id"], []).append(json.dumps(row, sort_keys=True))

@@ -27,6 +27,21 @@ def _episodes(n: int = 3) -> pa.Table:
     return schemas.table_from_rows("episode_public", rows)
 
 
+def test_training_labels_go_to_public_train_files_only(tmp_path):
+    labelled = _episodes().set_column(schemas.arrow_schema("episode_public").get_field_index("label_state"),
+                                      "label_state", pa.array(["a", "unknown", "a"]))
+    parquet_io.write_table(labelled, tmp_path / "public" / "train.parquet", schema="episode_public",
+                           tree="public", split="train")
+    for split in ("val", "test", None):
+        with pytest.raises(VisibilityError, match="label_state.*training labels"):
+            parquet_io.write_table(labelled, tmp_path / "public" / f"{split}.parquet", schema="episode_public",
+                                   tree="public", split=split)
+    assert sorted(p.name for p in (tmp_path / "public").iterdir()) == ["train.parquet"]  # nothing half-written
+    # an all-null label column is fine anywhere (the column exists in every split's files)
+    parquet_io.write_table(_episodes(), tmp_path / "public" / "test.parquet", schema="episode_public",
+                           tree="public", split="test")
+
+
 def test_round_trip_keeps_schema_and_stamp(tmp_path):
     table = _episodes()
     path = parquet_io.write_table(table, tmp_path / "public" / "ep.parquet",
@@ -36,7 +51,7 @@ def test_round_trip_keeps_schema_and_stamp(tmp_path):
     assert back.to_pylist() == table.to_pylist()
     stamp = parquet_io.file_stamp(path)
     assert stamp["schema_id"] == "urn:evoworld:schema:episode_public"
-    assert stamp["schema_version"] == "1.0.0" and stamp["tree"] == "public"
+    assert stamp["schema_version"] == schemas.schema_version("episode_public") and stamp["tree"] == "public"
     assert stamp["config_hash"] == "abc" and stamp["code_version"]
 
 
