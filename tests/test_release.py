@@ -127,7 +127,14 @@ def test_layout_public_only_and_private_bundle_apart(built):
         assert re.fullmatch(r"(train|val|test)-\d{5}-of-\d{5}\.parquet", path.name)
         schema = "observation" if path.parent.name == "history" else "episode_public"
         vis = schemas.visibility(schema)
-        assert all(vis[c] == "public" for c in pq.read_schema(path).names)
+        assert all(vis[c] in ("public", "analysis") for c in pq.read_schema(path).names)
+        labels = [c for c in pq.read_schema(path).names if vis[c] == "analysis"]
+        t = pq.read_table(path, columns=labels)
+        filled = sum(t.num_rows - t[c].null_count for c in labels)
+        if not path.name.startswith("train-"):
+            assert filled == 0, path  # training labels in train files only
+        elif schema == "episode_public":
+            assert filled > 0, path
     assert (priv / "data").is_dir() and (priv / "scenes").is_dir()
     assert not list(pub.rglob("*private*"))
     for name in ("README.md", "croissant.json", "release_manifest.json", "SHA256SUMS", "assumptions.json",
