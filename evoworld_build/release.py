@@ -20,9 +20,9 @@ per-episode audit manifest).
 
 Every release file carries the canary string (Parquet: file metadata; text: a line or key;
 PNG: a text chunk). Public rows are in a permutation keyed by the root seed. Training labels
-(``analysis`` columns) keep their values in the train split only (:func:`null_analysis_labels`). Episodes failing a blocking
-per-episode audit are excluded with their whole pair group before writing; the exclusion is
-recorded in the audit manifest (``action``) and counted in the summary.
+(``analysis`` columns) keep their values in the train split only (:func:`null_analysis_labels`).
+Episodes failing a blocking per-episode audit are excluded with their whole pair group before
+writing; the exclusion is recorded in the audit manifest (``action``) and counted in the summary.
 
 Semantic versions: patch = the same records (documentation, metadata); minor = new fields
 or configs, existing records unchanged; major = records or split membership changed.
