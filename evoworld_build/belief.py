@@ -354,9 +354,11 @@ def labelled_queries(episodes: Sequence[Mapping[str, Any]], history: Mapping[str
     done: set[tuple[str, tuple[str, ...]]] = set()
     for ep in sorted(episodes, key=lambda e: str(e["episode_id"])):
         label = ep.get("label_state")
+        if label is None or not ep.get("object_id"):
+            continue
         ids = tuple(ep.get("history_evidence_ids") or ())
         key = (str(ep["query_id"]), ids)
-        if label is None or not ep.get("object_id") or key in done:
+        if key in done:
             continue
         done.add(key)
         t = float(ep["query_time"])

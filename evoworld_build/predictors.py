@@ -7,14 +7,14 @@ Every predictor maps one episode (its public row) and the target's public histor
 - **Uniform**: the same mass on every candidate and ``unknown``.
 - **Last Seen**: ``last_seen_mass`` on the latest positive sighting in the history, the rest
   spread evenly (the reference agent's prior; a one-hot belief would floor the NLL).
-- **Object Frequency**: P(state | object) from the object's positive sightings in the
-  training split, additively smoothed.
+- **Object Frequency**: P(state | object) from the object's positive sightings and training
+  labels in the training split, additively smoothed.
 - **Time Frequency** (the paper's Time-Conditioned Prior): P(state | object, hour-of-day
   bin, weekday bin) of the query time, backed off hierarchically (hour x weekday cell ->
   hour bin -> Object Frequency), so a thin cell stays near its parent.
-- **Markov**: P(next sighting's state | last sighting's state, object) from consecutive
-  positive sightings of the training histories, backed off to Object Frequency; applied
-  from the episode's last seen state.
+- **Markov**: P(next state | last sighting's state, object) from consecutive positive
+  sightings of the training histories and (last sighting, training label) pairs, backed off
+  to Object Frequency; applied from the episode's last seen state.
 - **Instance Hotspot**: where the target instance spends its time along its own training
   trajectory (time between consecutive sightings credited to the states), nothing else.
 - **History Role**: a category-level prior over each candidate's role in the episode's own
@@ -22,8 +22,12 @@ Every predictor maps one episode (its public row) and the target's public histor
   public state description that means the same in every scene (leave-one-scene-out).
 
 Fitting reads only the **public** tree of the training split (``public/train/history`` and
-the ``history_evidence_ids`` of ``public/train/<family>``): the answers of training episodes
-are private and never used. The three paired worlds are observed separately but their
+the ``history_evidence_ids`` of ``public/train/<family>``). Object Frequency, Time Frequency
+and Markov count the history's sightings and, once per (query, history), the train
+episodes' training labels (``label_state`` at the query time; :func:`labelled_examples`):
+the labels say where targets are at the hours queries are asked, which patrols may not
+observe. Instance Hotspot (but for its Object Frequency fallback) and History Role use the
+histories only. The three paired worlds are observed separately but their
 public rows are indistinguishable (``world_id`` is private; household, object and state ids
 are shared by the paired worlds), so the counts pool the worlds, as a researcher holding
 the release would. This is why Time Frequency gains little over Object Frequency on a
@@ -49,7 +53,7 @@ from pathlib import Path
 from typing import Any, ClassVar
 
 from . import params as manifest_params
-from .belief import public_scene_dirs
+from .belief import labelled_queries, public_scene_dirs
 from .errors import ConfigError, EvaluationError, UsageError, describe
 
 UNKNOWN = "unknown"
@@ -224,6 +228,25 @@ def _candidates(episode: Mapping[str, Any]) -> list[str]:
 
 # ---------------------------------------------------------------------------------------
 # Predictors
+@dataclass(frozen=True)
+class LabelledExample:
+    """One training label: the target's state at a train episode's query time."""
+
+    key: str  # household | object
+    t: float
+    state: str  # a candidate state or 'unknown'
+    last_seen: str | None  # the latest positive sighting of the episode's history before it
+
+
+def labelled_examples(data: PublicSplit, p: BaselineParams) -> list[LabelledExample]:
+    """The train split's labels, once per (query, history) as the reference belief takes them
+    (:func:`evoworld_build.belief.labelled_queries`): the protocols of one query in one world
+    share both, and counting each would weigh a query by its number of protocols."""
+    household = {e["episode_id"]: e["household_id"] for e in data.episodes}
+    return [LabelledExample(_key(household[q.key], q.object_id), q.t, q.label, last_positive(q.history, q.t, p))
+            for q in labelled_queries(data.episodes, data.history)]
+
+
 # ---------------------------------------------------------------------------------------
 
 
@@ -267,6 +290,8 @@ class Predictor:
         for r in sorted(data.history.values(), key=lambda r: r["evidence_id"]):
             if is_positive(r, self.params):
                 counts[_key(r["household_id"], r["object_id"])][r["state_id"]] += 1.0
+        for ex in labelled_examples(data, self.params):
+            counts[ex.key][ex.state] += 1.0
         self.state_counts = _plain(counts)
 
     # -- prediction ----------------------------------------------------------------------
@@ -362,6 +387,9 @@ class TimeFrequency(Predictor):
                 key, t = _key(r["household_id"], r["object_id"]), float(r["t"])
                 hours[key][str(hour_bin(t, self.params))][r["state_id"]] += 1.0
                 cells[key][calendar_cell(t, self.params)][r["state_id"]] += 1.0
+        for ex in labelled_examples(data, self.params):
+            hours[ex.key][str(hour_bin(ex.t, self.params))][ex.state] += 1.0
+            cells[ex.key][calendar_cell(ex.t, self.params)][ex.state] += 1.0
         self.hour_counts = _plain(hours)
         self.cell_counts = _plain(cells)
 
@@ -399,6 +427,9 @@ class Markov(Predictor):
                     continue  # the same pair seen through another episode's overlapping history
                 pairs.add((a["evidence_id"], b["evidence_id"]))
                 counts[_key(a["household_id"], a["object_id"])][a["state_id"]][b["state_id"]] += 1.0
+        for ex in labelled_examples(data, self.params):  # last sighting -> state at the query
+            if ex.last_seen is not None:
+                counts[ex.key][ex.last_seen][ex.state] += 1.0
         self.transition_counts = _plain(counts)
 
     def predict(self, episode: Mapping[str, Any], history: Sequence[Mapping[str, Any]]) -> dict[str, float]:

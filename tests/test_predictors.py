@@ -196,6 +196,31 @@ def test_markov_pairs_by_hand_and_deduplicated():
     assert m.predict(ep, []) == pytest.approx(base)
 
 
+def test_training_labels_count_once_per_query_and_history():
+    data = _data()
+    h = 3600.0
+    # Two protocols of one query in one world (same query and history): one label. A third
+    # episode of another query is labelled 'unknown'; an unlabelled one (val/test) adds nothing.
+    lab = {"query_id": "q1", "label_state": C}
+    data.episodes += [{**_episode("ep3", 15 * h, ["e1", "e2", "e3"]), **lab},
+                      {**_episode("ep4", 15 * h, ["e1", "e2", "e3"]), **lab},
+                      {**_episode("ep5", 24 * h + 9 * h, ["e6"]), "query_id": "q2", "label_state": "unknown"},
+                      {**_episode("ep6", 24 * h + 9 * h, ["e6"]), "query_id": "q3", "label_state": None}]
+    ex = predictors.labelled_examples(data, P)
+    assert [(e.t, e.state, e.last_seen) for e in ex] == [(15 * h, C, B), (33 * h, "unknown", A)]
+    of = predictors.ObjectFrequency(params=P)
+    of.fit_data(data)
+    assert of.state_counts[f"{HH}|{OBJ}"] == {A: 3.0, B: 2.0, C: 1.0, "st_x": 1.0, "unknown": 1.0}
+    tf = predictors.TimeFrequency(params=P)
+    tf.fit_data(data)
+    assert tf.hour_counts[f"{HH}|{OBJ}"]["7"] == {C: 1.0, "st_x": 1.0}  # 15:00 (and e8 at 14:00 the next day)
+    assert tf.hour_counts[f"{HH}|{OBJ}"]["4"] == {A: 3.0, "unknown": 1.0}  # 09:00 the next day
+    mk = predictors.Markov(params=P)
+    mk.fit_data(data)
+    assert mk.transition_counts[f"{HH}|{OBJ}"] == {A: {A: 1.0, B: 2.0, "unknown": 1.0},
+                                                    B: {A: 1.0, C: 1.0, "st_x": 1.0}}
+
+
 @pytest.mark.parametrize("name", sorted(predictors.PREDICTORS))
 def test_save_load_roundtrip(tmp_path, name):
     m = _fitted(predictors.PREDICTORS[name])
@@ -315,15 +340,25 @@ def test_time_frequency_is_time_conditioned_on_a_real_build(scene):
         assert all(of.predict({**ep, "query_time": day + h * H}, []) == base for h in (7, 13, 22))
     assert max(tv_hours) > 0.2, max(tv_hours)  # some object's distribution depends on the hour
     assert sum(tv_of) / len(tv_of) > 0.05  # and Time Frequency is not Object Frequency
-    # The fitted cells are exactly the public positive sightings per (hour bin, weekday bin).
+    # The fitted cells are exactly the public positive sightings per (hour bin, weekday bin),
+    # plus the train episodes' labels at their query times (once per query and history).
     train = predictors.load_public(scene, "train")
     p = tf.params
     key = max(tf.state_counts, key=lambda k: sum(tf.state_counts[k].values()))
     recount: dict[str, dict[str, float]] = {}
+
+    def add(t, state):
+        cell = recount.setdefault(predictors.calendar_cell(t, p), {})
+        cell[state] = cell.get(state, 0.0) + 1.0
+
     for r in train.history.values():
         if f"{r['household_id']}|{r['object_id']}" == key and predictors.is_positive(r, p):
-            cell = recount.setdefault(predictors.calendar_cell(float(r["t"]), p), {})
-            cell[r["state_id"]] = cell.get(r["state_id"], 0.0) + 1.0
+            add(float(r["t"]), r["state_id"])
+    labelled = {(e["query_id"], tuple(e["history_evidence_ids"])): e for e in train.episodes
+                if e["label_state"] is not None and f"{e['household_id']}|{e['object_id']}" == key}
+    assert labelled  # the build's train episodes carry labels
+    for e in labelled.values():
+        add(float(e["query_time"]), e["label_state"])
     assert tf.cell_counts[key] == {c: dict(sorted(v.items())) for c, v in sorted(recount.items())}
     assert len({c.split("|")[1] for c in recount}) == 2  # both weekday bins are filled from 80 training days
 
