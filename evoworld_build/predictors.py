@@ -117,6 +117,8 @@ class PublicSplit:
 
     episodes: list[dict[str, Any]]  # sorted by episode id
     history: dict[str, dict[str, Any]]  # evidence id -> public observation row
+    #: :func:`labelled_examples` by sighting-confidence threshold (filled on first use)
+    labels: dict[float, list[LabelledExample]] = field(default_factory=dict, repr=False, compare=False)
 
     def history_of(self, episode: Mapping[str, Any]) -> list[dict[str, Any]]:
         """The episode's history rows in their stored (time) order."""
@@ -226,8 +228,6 @@ def _candidates(episode: Mapping[str, Any]) -> list[str]:
     return cs
 
 
-# ---------------------------------------------------------------------------------------
-# Predictors
 @dataclass(frozen=True)
 class LabelledExample:
     """One training label: the target's state at a train episode's query time."""
@@ -241,12 +241,20 @@ class LabelledExample:
 def labelled_examples(data: PublicSplit, p: BaselineParams) -> list[LabelledExample]:
     """The train split's labels, once per (query, history) as the reference belief takes them
     (:func:`evoworld_build.belief.labelled_queries`): the protocols of one query in one world
-    share both, and counting each would weigh a query by its number of protocols."""
-    household = {e["episode_id"]: e["household_id"] for e in data.episodes}
-    return [LabelledExample(_key(household[q.key], q.object_id), q.t, q.label, last_positive(q.history, q.t, p))
-            for q in labelled_queries(data.episodes, data.history)]
+    share both, and counting each would weigh a query by its number of protocols. Computed
+    once per split (a fit of Time Frequency or Markov reads them twice)."""
+    cached = data.labels.get(p.min_seen_confidence)
+    if cached is None:
+        household = {e["episode_id"]: e["household_id"] for e in data.episodes}
+        cached = [LabelledExample(_key(household[q.key], q.object_id), q.t, q.label,
+                                  last_positive(q.history, q.t, p))
+                  for q in labelled_queries(data.episodes, data.history)]
+        data.labels[p.min_seen_confidence] = cached
+    return cached
 
 
+# ---------------------------------------------------------------------------------------
+# Predictors
 # ---------------------------------------------------------------------------------------
 
 

@@ -250,19 +250,6 @@ def _meta(version: str) -> dict[str, str]:
     return {"canary": canary(), "release_version": version}
 
 
-def _write_config(folder: Path, config_name: str, split: str, table: pa.Table, *, schema: str, tree: str,
-                  config_hash: str, version: str) -> list[Path]:
-    rows = int(release_params()["max_shard_rows"])
-    n = max(1, -(-table.num_rows // rows))
-    paths = []
-    for i in range(n):
-        part = table.slice(i * rows, rows)
-        paths.append(parquet_io.write_table(part, folder / "data" / config_name / shard_name(split, i, n),
-                                            schema=schema, tree=tree, config_hash=config_hash,
-                                            extra=_meta(version), split=split))
-    return paths
-
-
 def _permuted(table: pa.Table, key: str, root_seed: int, *keys: str) -> pa.Table:
     table = table.sort_by([(key, "ascending")])
     order = seeding.secret_permutation(root_seed, table.num_rows, "release", *keys)
